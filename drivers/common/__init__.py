@@ -1,0 +1,1 @@
+"""Shared pieces of the device drivers: the publish sink, the serial transport, errors."""

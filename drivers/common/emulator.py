@@ -1,0 +1,117 @@
+"""What every byte-stream device emulator shares: a write path with fault switches.
+
+An emulator reuses its device's production codec, is fed the bytes the driver
+wrote (:meth:`ByteEmulator.feed`) and answers through :meth:`ByteEmulator.send`,
+which applies the fault switches: drop a reply, delay it, corrupt one byte,
+prepend garbage, split it into pieces, or stay silent. Unplugging and replugging
+is the port's business (see ``pipebotd.hil.pty``), not the emulator's.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+
+@dataclass
+class FaultSwitches:
+    """Switches a test or the HIL control socket flips; all off by default."""
+
+    drop_reply_prob: float = 0.0
+    """Probability that one reply is silently not sent."""
+    delay_s: float = 0.0
+    """Extra latency added before every reply."""
+    corrupt_next: int = 0
+    """Number of upcoming replies that get one byte flipped (checksum error at the driver)."""
+    corrupt_prob: float = 0.0
+    """Probability that any reply gets one byte flipped."""
+    garbage_next: int = 0
+    """Number of upcoming replies preceded by random garbage bytes."""
+    split: bool = False
+    """Deliver replies in random small pieces with short gaps."""
+    silent: bool = False
+    """Answer nothing at all (a dead device on a live port)."""
+
+    def update(self, values: dict[str, Any]) -> None:
+        names = {f.name: f for f in fields(self)}
+        for key, value in values.items():
+            if key not in names:
+                raise KeyError(f"unknown fault switch {key!r}; known: {sorted(names)}")
+            current = getattr(self, key)
+            setattr(self, key, type(current)(value))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class ByteEmulator:
+    """Base class: subclasses implement :meth:`feed` and may override :meth:`run`."""
+
+    name: str = "device"
+
+    def __init__(self, rng: random.Random | None = None) -> None:
+        self.faults = FaultSwitches()
+        self.rng = rng or random.Random()
+        self._write: Callable[[bytes], None] | None = None
+        self.replies_sent = 0
+        self.replies_dropped = 0
+        self.bytes_in = 0
+        self._pending: set[asyncio.Task[None]] = set()
+
+    def attach(self, write: Callable[[bytes], None] | None) -> None:
+        """Connect (or with ``None`` disconnect) the emulator to its port's write side."""
+        self._write = write
+
+    def feed(self, data: bytes) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    async def run(self) -> None:
+        """Periodic behaviour (telemetry, timeouts). Default: nothing, forever."""
+        await asyncio.Event().wait()
+
+    def send(self, frame: bytes) -> None:
+        """Send one reply through the fault switches."""
+        f = self.faults
+        if f.silent or (f.drop_reply_prob and self.rng.random() < f.drop_reply_prob):
+            self.replies_dropped += 1
+            return
+        data = bytearray(frame)
+        if data and (f.corrupt_next > 0 or (f.corrupt_prob and self.rng.random() < f.corrupt_prob)):
+            if f.corrupt_next > 0:
+                f.corrupt_next -= 1
+            i = self.rng.randrange(len(data))
+            data[i] ^= 1 << self.rng.randrange(8)
+        if f.garbage_next > 0:
+            f.garbage_next -= 1
+            data[:0] = bytes(self.rng.randrange(256) for _ in range(self.rng.randint(1, 12)))
+        self.replies_sent += 1
+        if f.delay_s <= 0 and not f.split:
+            self._raw_write(bytes(data))
+            return
+        task = asyncio.get_running_loop().create_task(self._deliver_later(bytes(data)))
+        self._pending.add(task)
+        task.add_done_callback(self._pending.discard)
+
+    async def _deliver_later(self, data: bytes) -> None:
+        if self.faults.delay_s > 0:
+            await asyncio.sleep(self.faults.delay_s)
+        if not self.faults.split:
+            self._raw_write(data)
+            return
+        i = 0
+        while i < len(data):
+            n = self.rng.randint(1, 4)
+            self._raw_write(data[i : i + n])
+            i += n
+            await asyncio.sleep(0.0005)
+
+    def _raw_write(self, data: bytes) -> None:
+        if self._write is not None:
+            self._write(data)
+
+    def cancel_pending(self) -> None:
+        for task in list(self._pending):
+            task.cancel()

@@ -1,0 +1,145 @@
+"""A thin asyncio serial transport that reopens its port when it disappears.
+
+Ports are pyserial URLs: a device path (``/dev/serial/by-id/…``, a pty), or
+``socket://host:port`` / ``rfc2217://host:port`` for a device relayed over the
+network. The transport knows nothing of framing: it hands every chunk of bytes to
+``on_data`` and reports connection changes to ``on_state``. Clients own the codec
+and fail their pending requests when ``on_state(False)`` arrives.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+
+import serial
+import serial_asyncio
+
+from drivers.common.errors import NotConnected
+from drivers.common.sink import DeviceEvent, Publish, discard
+
+
+class _Protocol(asyncio.Protocol):
+    def __init__(self, link: SerialLink) -> None:
+        self._link = link
+        self.lost: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
+
+    def data_received(self, data: bytes) -> None:
+        self._link._on_data(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if not self.lost.done():
+            self.lost.set_result(exc)
+
+
+class SerialLink:
+    """One serial port, kept open by :meth:`run` for the life of the daemon."""
+
+    def __init__(
+        self,
+        name: str,
+        url: str,
+        baud: int,
+        on_data: Callable[[bytes], None],
+        on_state: Callable[[bool], None] | None = None,
+        publish: Publish = discard,
+        reconnect_interval_s: float = 0.5,
+        open_timeout_s: float = 2.0,
+    ) -> None:
+        self.name = name
+        self.url = url
+        self.baud = baud
+        self._on_data = on_data
+        self._on_state = on_state or (lambda up: None)
+        self._publish = publish
+        self.reconnect_interval_s = reconnect_interval_s
+        self.open_timeout_s = open_timeout_s
+        self._transport: asyncio.Transport | None = None
+        self._protocol: _Protocol | None = None
+        self._connected = asyncio.Event()
+        self.reconnects = 0
+        self.bytes_out = 0
+        self.bytes_in = 0
+
+    @property
+    def connected(self) -> bool:
+        return self._transport is not None and not self._transport.is_closing()
+
+    async def open(self) -> None:
+        """Open the port once; raise :class:`NotConnected` with the reason if it cannot be."""
+        loop = asyncio.get_running_loop()
+
+        def factory() -> _Protocol:
+            return _Protocol(self)
+
+        try:
+            async with asyncio.timeout(self.open_timeout_s):
+                transport, protocol = await serial_asyncio.create_serial_connection(
+                    loop, factory, self.url, baudrate=self.baud
+                )
+        except (OSError, serial.SerialException, TimeoutError, ValueError) as exc:
+            raise NotConnected(f"{self.name}: cannot open {self.url}: {exc}") from exc
+        self._transport = transport
+        self._protocol = protocol
+        self._connected.set()
+        self._on_state(True)
+
+    def write(self, data: bytes) -> None:
+        if not self.connected or self._transport is None:
+            raise NotConnected(f"{self.name}: port {self.url} is not open")
+        self._transport.write(data)
+        self.bytes_out += len(data)
+
+    async def wait_connected(self, timeout_s: float) -> None:
+        async with asyncio.timeout(timeout_s):
+            await self._connected.wait()
+
+    async def run(self) -> None:
+        """Keep the port open: wait for loss, report it, reopen with a fixed interval.
+
+        Meant to be one long-lived task in the daemon's TaskGroup; cancelling it closes the port.
+        """
+        try:
+            while True:
+                if not self.connected:
+                    try:
+                        await self.open()
+                    except NotConnected as exc:
+                        self._publish(
+                            f"{self.name}/event",
+                            DeviceEvent(self.name, "open_failed", str(exc), "warning"),
+                        )
+                        await asyncio.sleep(self.reconnect_interval_s)
+                        continue
+                    if self.reconnects:
+                        self._publish(
+                            f"{self.name}/event",
+                            DeviceEvent(self.name, "reconnected", self.url, "info"),
+                        )
+                assert self._protocol is not None
+                exc = await self._protocol.lost
+                self._drop()
+                self.reconnects += 1
+                self._publish(
+                    f"{self.name}/event",
+                    DeviceEvent(self.name, "disconnected", f"{self.url}: {exc}", "error"),
+                )
+                await asyncio.sleep(self.reconnect_interval_s)
+        finally:
+            await self.close()
+
+    def _drop(self) -> None:
+        if self._transport is not None:
+            self._transport.abort()
+        self._transport = None
+        self._protocol = None
+        self._connected.clear()
+        self._on_state(False)
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            with contextlib.suppress(Exception):
+                await asyncio.sleep(0)
+            self._drop()

@@ -1,0 +1,1 @@
+"""leica driver."""

@@ -1,0 +1,1 @@
+"""microservo driver."""

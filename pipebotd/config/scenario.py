@@ -1,0 +1,169 @@
+"""The site: pipe arrays, supports, no-fly zones, home and inspection points (all in {E}).
+
+{E} is the site frame of the total station: x = East, y = North, z = Height (m).
+An array's frame {P_i} has its origin on the array's top centre-line at the end
+where the pipes start (the nominal landing end), X along the pipes, Z up; a
+point of the array is ``origin_e + R_z(yaw) @ (x, y, 0)``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Positive = Annotated[float, Field(gt=0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Defect(_Model):
+    """A surface defect on one pipe, for the emulated inspection sensor."""
+
+    pipe: Annotated[int, Field(ge=0)]
+    x_m: Annotated[float, Field(ge=0)]
+    """Position along the pipe, in {P_i} X."""
+    angle_deg: Annotated[float, Field(ge=-180, le=360)] = 270.0
+    """Around the pipe axis: 0 = +Y_P side, 90 = top, 270 = bottom (where defects gather)."""
+    size_m: Positive = 0.02
+    kind: str = "corrosion"
+
+
+class PipeArray(_Model):
+    name: str
+    origin_e: Vec3
+    """{P_i} origin in {E}: top centre-line at the start end of the pipes (m)."""
+    yaw_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
+    """Direction of the pipes (X_P), counter-clockwise from East."""
+    n_pipes: Annotated[int, Field(ge=2, le=12)] = 3
+    length_m: Positive = 2.0
+    pipe_diameter_m: Annotated[float, Field(gt=0, le=0.2)] = 0.2
+    """The rolling base takes pipes up to 20 cm Ø (§II-C)."""
+    gap_m: Positive = 0.1
+    """Free separation between adjacent pipe surfaces, S_pipe."""
+    slope_deg: Annotated[float, Field(ge=-45, le=45)] = 0.0
+    """Inclination of the pipes along X_P (positive: rising)."""
+    support_leg_radius_m: Annotated[float, Field(ge=0)] = 0.03
+    """The support frames at both ends: legs from the ground to the pipes, modelled as cylinders."""
+    defects: list[Defect] = []
+
+    @model_validator(mode="after")
+    def _defects_on_pipes(self) -> Self:
+        for d in self.defects:
+            if d.pipe >= self.n_pipes:
+                raise ValueError(f"defect on pipe {d.pipe} but the array has {self.n_pipes} pipes")
+            if d.x_m > self.length_m:
+                raise ValueError(f"defect at x={d.x_m} m beyond the pipe length {self.length_m} m")
+        return self
+
+
+class NoFlyZone(_Model):
+    name: str = "no-fly"
+    min_e: Vec3
+    max_e: Vec3
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if any(a >= b for a, b in zip(self.min_e, self.max_e, strict=True)):
+            raise ValueError("no-fly zone min_e must be below max_e on every axis")
+        return self
+
+
+class InspectionPoint(_Model):
+    name: str
+    array: str
+    """Name of the array the point lies on."""
+    position_e: Vec3
+    """The point in {E} on the array's top centre-line, above the gap to inspect."""
+    gap: Annotated[int, Field(ge=0)] = 0
+    """Which gap between adjacent pipes the arm reaches through (0 = between pipes 0 and 1)."""
+
+
+class PlannerParams(_Model):
+    """PP-HR parameters, Table 3 by default."""
+
+    delta_m: Positive = 0.5
+    mu: Positive = 10.0
+    r_robot_m: Positive = 0.6
+    mos_m: Annotated[float, Field(ge=0)] = 0.1
+    beta_deg: Annotated[float, Field(gt=0, lt=90)] = 15.0
+    e_fly_over_e_roll: Annotated[float, Field(ge=1)] = 3.0
+    e_roll_j_per_m: Positive = 40.0
+    """Absolute energy per metre rolled (J/m); flying costs e_fly_over_e_roll times more."""
+    max_slope_deg: Annotated[float, Field(ge=0, le=45)] = 10.0
+    max_iterations: Annotated[int, Field(gt=0)] = 4000
+    neighbour_radius_m: Positive = 1.5
+    cruise_height_m: Annotated[float, Field(ge=0)] = 0.0
+    """Optional minimum flight height above ground; 0 leaves it to the lattice."""
+
+
+class Scenario(_Model):
+    name: str
+    description: str = ""
+    workspace_min_e: Vec3 = [0.0, 0.0, 0.0]
+    workspace_max_e: Vec3 = [10.0, 10.0, 5.0]
+    home_e: Vec3
+    """Take-off and final landing point on the ground."""
+    arrays: Annotated[list[PipeArray], Field(min_length=1)]
+    connection: list[list[int]] | None = None
+    """Γ (Eq. 24): connection[i][j] = 1 when the base can roll from array i to j; identity if omitted."""
+    no_fly: list[NoFlyZone] = []
+    inspection_points: Annotated[list[InspectionPoint], Field(min_length=1)]
+    planner: PlannerParams = PlannerParams()
+    total_station_e: Vec3 = [0.0, -20.0, 1.5]
+    """Where the total station stands (for line of sight), at least 20 m from the arrays (§V-A)."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        names = [a.name for a in self.arrays]
+        if len(set(names)) != len(names):
+            raise ValueError(f"array names must be unique: {names}")
+        lo, hi = self.workspace_min_e, self.workspace_max_e
+        if any(a >= b for a, b in zip(lo, hi, strict=True)):
+            raise ValueError("workspace_min_e must be below workspace_max_e on every axis")
+
+        def inside(p: list[float]) -> bool:
+            return all(a <= x <= b for a, x, b in zip(lo, p, hi, strict=True))
+
+        if not inside(self.home_e):
+            raise ValueError(f"home_e {self.home_e} is outside the workspace {lo}..{hi}")
+        for p in self.inspection_points:
+            if p.array not in names:
+                raise ValueError(f"inspection point {p.name!r} names unknown array {p.array!r}")
+            if not inside(p.position_e):
+                raise ValueError(f"inspection point {p.name!r} is outside the workspace")
+            arr = self.arrays[names.index(p.array)]
+            if p.gap >= arr.n_pipes - 1:
+                raise ValueError(
+                    f"inspection point {p.name!r}: gap {p.gap} but array {arr.name!r} "
+                    f"has only {arr.n_pipes - 1} gaps"
+                )
+        n = len(self.arrays)
+        if self.connection is not None:
+            g = self.connection
+            if len(g) != n or any(len(row) != n for row in g):
+                raise ValueError(f"connection matrix Γ must be {n}×{n}")
+            for i in range(n):
+                if g[i][i] != 1:
+                    raise ValueError("connection matrix Γ must have ones on its diagonal (Eq. 24)")
+                for j in range(n):
+                    if g[i][j] not in (0, 1):
+                        raise ValueError("connection matrix Γ holds only 0 and 1")
+                    if g[i][j] != g[j][i]:
+                        raise ValueError(f"connection matrix Γ is not symmetric at ({i}, {j})")
+        return self
+
+    def gamma(self) -> list[list[int]]:
+        n = len(self.arrays)
+        if self.connection is None:
+            return [[int(i == j) for j in range(n)] for i in range(n)]
+        return [list(r) for r in self.connection]
+
+    def array(self, name: str) -> PipeArray:
+        for a in self.arrays:
+            if a.name == name:
+                return a
+        raise KeyError(name)

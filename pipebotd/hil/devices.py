@@ -1,0 +1,53 @@
+"""Which emulators the hardware-in-loop harness serves, and on what kind of port.
+
+Each device issue adds its emulator to :func:`build_devices`. A serial device is
+served on a pty (``PtyDevice``); the autopilot on UDP (``UdpDevice``).
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from drivers.common.emulator import ByteEmulator
+from pipebotd.hil.world import World
+
+
+class Faults(Protocol):
+    def update(self, values: dict[str, Any]) -> None: ...
+
+    def as_dict(self) -> dict[str, Any]: ...
+
+
+@dataclass
+class PtyDevice:
+    name: str
+    emulator: ByteEmulator
+    baud: int = 115200
+
+
+@dataclass
+class UdpDevice:
+    name: str
+    url: str
+    """The URL a client uses to reach it (e.g. ``udpin://127.0.0.1:14540`` for MAVSDK)."""
+    run: Callable[[], Awaitable[None]]
+    faults: Faults
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+Device = PtyDevice | UdpDevice
+
+
+@dataclass(frozen=True)
+class HilOptions:
+    mavlink_port: int = 14540
+    seed: int | None = None
+    speedup: float = 1.0
+
+
+def build_devices(world: World, options: HilOptions, rng: random.Random) -> list[Device]:
+    devices: list[Device] = []
+    return devices
