@@ -1,0 +1,1 @@
+"""PP-HR hybrid path planner (§IV) and its plan model."""
