@@ -118,12 +118,12 @@ class SerialLink:
                             DeviceEvent(self.name, "reconnected", self.url, "info"),
                         )
                 assert self._protocol is not None
-                exc = await self._protocol.lost
+                reason = await self._protocol.lost
                 self._drop()
                 self.reconnects += 1
                 self._publish(
                     f"{self.name}/event",
-                    DeviceEvent(self.name, "disconnected", f"{self.url}: {exc}", "error"),
+                    DeviceEvent(self.name, "disconnected", f"{self.url}: {reason}", "error"),
                 )
                 await asyncio.sleep(self.reconnect_interval_s)
         finally:

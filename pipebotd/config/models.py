@@ -15,8 +15,22 @@ from pydantic import BaseModel, ConfigDict, Field
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
-Baud = Literal[2400, 4800, 9600, 19200, 38400, 57600, 115200, 200000, 250000, 400000, 500000,
-               666666, 921600, 1000000]
+Baud = Literal[
+    2400,
+    4800,
+    9600,
+    19200,
+    38400,
+    57600,
+    115200,
+    200000,
+    250000,
+    400000,
+    500000,
+    666666,
+    921600,
+    1000000,
+]
 
 
 class Section(BaseModel):
@@ -83,7 +97,11 @@ class TotalStation(Section):
     port: SerialPort
     poll_hz: Annotated[float, Field(gt=0, le=50)] = 10.0
     use_crc: bool = False
-    prism_lever_arm_b_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.12]
+    prism_lever_arm_b_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [
+        0.0,
+        0.0,
+        0.12,
+    ]
     """Prism position in the body frame {B} (m), compensated with the attitude."""
     station_e: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.0]
     """Offset added to the instrument's E/N/H to obtain {E} (the instrument's origin in {E})."""
@@ -117,7 +135,11 @@ class ArmControl(Section):
 
     upper_arm_m: Positive = 0.25
     forearm_m: Positive = 0.25
-    shoulder_offset_0_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, -0.05]
+    shoulder_offset_0_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [
+        0.0,
+        0.0,
+        -0.05,
+    ]
     guide_travel_m: Positive = 0.6
     rate_hz: Positive = 50.0
     collision_threshold_m: Positive = 0.03

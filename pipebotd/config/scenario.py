@@ -109,7 +109,7 @@ class Scenario(_Model):
     """Take-off and final landing point on the ground."""
     arrays: Annotated[list[PipeArray], Field(min_length=1)]
     connection: list[list[int]] | None = None
-    """Γ (Eq. 24): connection[i][j] = 1 when the base can roll from array i to j; identity if omitted."""
+    """Γ (Eq. 24): 1 where the base can roll from array i to j; the identity if omitted."""
     no_fly: list[NoFlyZone] = []
     inspection_points: Annotated[list[InspectionPoint], Field(min_length=1)]
     planner: PlannerParams = PlannerParams()

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from pipebotd.config import ConfigError, load_scenario
-from pipebotd.hil.devices import Device, HilOptions, PtyDevice, UdpDevice, build_devices
+from pipebotd.hil.devices import Device, HilOptions, PtyDevice, build_devices
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 
@@ -42,12 +42,12 @@ class HilServer:
         self,
         world: World,
         directory: Path,
-        options: HilOptions = HilOptions(),
+        options: HilOptions | None = None,
         devices: list[Device] | None = None,
     ) -> None:
         self.world = world
         self.directory = directory
-        self.options = options
+        self.options = options = options or HilOptions()
         self.rng = random.Random(options.seed)
         self.devices = devices if devices is not None else build_devices(world, options, self.rng)
         self.ports: dict[str, PtyPort] = {}
@@ -189,6 +189,12 @@ class HilControl:
         return reply
 
 
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 async def _serve(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     world = World(scenario)
@@ -204,9 +210,9 @@ async def _serve(args: argparse.Namespace) -> int:
         serving = tg.create_task(server.run(), name="hil")
         await server.ready.wait()
         ports = server.port_map()
-        tmp = Path(str(args.ports_json) + ".tmp")
-        tmp.write_text(json.dumps(ports, indent=2))
-        os.replace(tmp, args.ports_json)
+        await asyncio.to_thread(
+            _write_atomically, Path(args.ports_json), json.dumps(ports, indent=2)
+        )
         print(json.dumps({"event": "hil_ready", "ports": ports}), flush=True)
         try:
             await serving

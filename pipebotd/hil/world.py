@@ -52,10 +52,12 @@ class ArrayGeometry:
         return (k - (self.spec.n_pipes - 1) / 2) * self.pitch_m
 
     def to_e(self, p_p: Vec | list[float]) -> Vec:
-        return self.origin_e + self.rotation_e_p @ np.asarray(p_p, dtype=float)
+        out: Vec = self.origin_e + self.rotation_e_p @ np.asarray(p_p, dtype=float)
+        return out
 
     def to_p(self, p_e: Vec | list[float]) -> Vec:
-        return self.rotation_e_p.T @ (np.asarray(p_e, dtype=float) - self.origin_e)
+        out: Vec = self.rotation_e_p.T @ (np.asarray(p_e, dtype=float) - self.origin_e)
+        return out
 
     def pipe_axis_e(self, k: int) -> tuple[Vec, Vec]:
         """Start and end of pipe k's axis in {E}."""
@@ -174,6 +176,8 @@ class World:
             "contact": v.contact,
             "array_index": v.array_index,
             "at_array_end": v.at_array_end,
-            "joints": {k: {"position": j.position, "blocked": j.blocked} for k, j in self.joints.items()},
+            "joints": {
+                k: {"position": j.position, "blocked": j.blocked} for k, j in self.joints.items()
+            },
             "prism_blocked": self.prism_blocked,
         }

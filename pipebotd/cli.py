@@ -1,0 +1,107 @@
+"""``pipebotd``: the daemon, its dry-run, and its helpers.
+
+pipebotd [--config FILE] [--record-dir DIR]     run on the robot
+pipebotd --dry-run [...]                        the same against pipebot-hil's emulators
+pipebotd check-config FILE...                   validate config and scenario files
+pipebotd plan SCENARIO [...]                    plan a mission (see `pipebotd plan -h`)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from pipebotd.config import ConfigError
+from pipebotd.config.loader import detect_kind, load_model
+
+DEFAULT_CONFIG = Path("/etc/pipebotd/pipebotd.toml")
+DRY_RUN_CONFIG = Path("config/dry-run.toml")
+
+
+def check_config(files: list[str]) -> int:
+    if not files:
+        print("usage: pipebotd check-config FILE...", file=sys.stderr)
+        return 2
+    bad = False
+    for name in files:
+        try:
+            kind = detect_kind(name)
+            load_model(name, kind)
+        except ConfigError as exc:
+            bad = True
+            for line in exc.problems:
+                print(line, file=sys.stderr)
+            continue
+        print(f"{name}: ok ({'scenario' if kind.__name__ == 'Scenario' else 'robot config'})")
+    return 2 if bad else 0
+
+
+def _plan(argv: list[str]) -> int:
+    import importlib
+
+    try:
+        planning_cli = importlib.import_module("pipebotd.planning.cli")
+    except ImportError as exc:
+        print(f"pipebotd plan: planner unavailable: {exc}", file=sys.stderr)
+        return 2
+    rc: int = planning_cli.plan_cli(argv)
+    return rc
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "check-config":
+        return check_config(argv[1:])
+    if argv and argv[0] == "plan":
+        return _plan(argv[1:])
+
+    p = argparse.ArgumentParser(
+        prog="pipebotd", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help=f"robot config (default {DEFAULT_CONFIG}; {DRY_RUN_CONFIG} with --dry-run)",
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="run against the emulators of pipebot-hil"
+    )
+    p.add_argument("--record-dir", type=Path, default=None, help="where the MCAP recording goes")
+    p.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+
+    config_path: Path = args.config or (DRY_RUN_CONFIG if args.dry_run else DEFAULT_CONFIG)
+    from pipebotd import log as logmod
+    from pipebotd.app import RunOptions, run_daemon
+    from pipebotd.config import load_config
+
+    try:
+        config = load_config(config_path)
+        logmod.configure(config.logging.level, config.logging.format)
+        options = RunOptions(
+            config_path=config_path,
+            dry_run=args.dry_run,
+            record_dir=args.record_dir,
+            duration_s=args.duration,
+        )
+        if options.dry_run and options.duration_s is None:
+            options.duration_s = 5.0
+        result = run_daemon(config, options)
+    except ConfigError as exc:
+        for line in exc.problems:
+            print(line, file=sys.stderr)
+        return 2
+    print(
+        json.dumps(
+            {"exit_code": result.exit_code, "recording": str(result.recording), **result.summary},
+            indent=2,
+        )
+    )
+    return result.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

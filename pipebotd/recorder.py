@@ -1,0 +1,256 @@
+"""The MCAP recorder: a bus listener whose file writing happens on its own thread.
+
+Every envelope the bus carries is queued (bounded; drops are counted) and a
+writer thread serialises it to JSON and appends it to the run's MCAP file. Each
+message type gets a JSON-schema channel generated from its pydantic model or
+dataclass; Foxglove well-known types are registered under their Foxglove names.
+A chunk is closed at least every ``flush_interval_s`` (≤ 1 s), so a killed
+daemon loses at most about a second: ``pipebot-log recover`` salvages the
+completed chunks of such a file. Files rotate by size, and the recorder stops
+cleanly (file finished, alarm raised) when free disk space runs low.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import queue
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+from pydantic import BaseModel, TypeAdapter
+
+from pipebotd.bus import Envelope
+from pipebotd.config.models import Recorder as RecorderConfig
+
+Serializer = Callable[[Any], bytes]
+
+
+@dataclass(frozen=True)
+class SchemaInfo:
+    name: str
+    data: bytes
+    serialize: Serializer
+
+
+_schema_cache: dict[type, SchemaInfo] = {}
+_cache_lock = threading.Lock()
+
+
+def schema_info(cls: type) -> SchemaInfo:
+    """JSON schema and serializer for a message type (pydantic model or dataclass)."""
+    with _cache_lock:
+        info = _schema_cache.get(cls)
+        if info is not None:
+            return info
+        fg_name = getattr(cls, "__foxglove_schema__", None)
+        name = fg_name or f"{cls.__module__}.{cls.__qualname__}"
+        if isinstance(cls, type) and issubclass(cls, BaseModel):
+            schema = cls.model_json_schema()
+            model_cls = cls
+
+            def ser_model(obj: Any) -> bytes:
+                return model_cls.model_dump_json(obj).encode()
+
+            serialize: Serializer = ser_model
+        elif dataclasses.is_dataclass(cls):
+            adapter: TypeAdapter[Any] = TypeAdapter(cls)
+            schema = adapter.json_schema()
+            serialize = adapter.dump_json
+        else:
+            raise TypeError(f"{cls!r} is neither a pydantic model nor a dataclass")
+        schema.setdefault("title", name)
+        info = SchemaInfo(name, json.dumps(schema, sort_keys=True).encode(), serialize)
+        _schema_cache[cls] = info
+        return info
+
+
+@dataclass
+class RecorderStats:
+    queued: int = 0
+    written: int = 0
+    dropped: int = 0
+    serialize_errors: int = 0
+    bytes_written: int = 0
+    files: list[str] = field(default_factory=list)
+    stopped_reason: str | None = None
+
+
+_STOP = object()
+
+
+class Recorder:
+    """One MCAP file per run (plus rotated parts), written by a thread off the event loop."""
+
+    def __init__(
+        self,
+        config: RecorderConfig,
+        *,
+        metadata: dict[str, str] | None = None,
+        attachments: list[tuple[str, bytes, str]] | None = None,
+        on_alarm: Callable[[str], None] | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.config = config
+        self.metadata = metadata or {}
+        self.attachments = attachments or []
+        self.on_alarm = on_alarm or (lambda reason: None)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        self.base_name = name or f"pipebotd-{stamp}"
+        self.stats = RecorderStats()
+        self._queue: queue.Queue[Any] = queue.Queue(config.queue_size)
+        self._thread: threading.Thread | None = None
+        self._writer: Writer | None = None
+        self._file: Any = None
+        self._channels: dict[tuple[str, type], int] = {}
+        self._schemas: dict[type, int] = {}
+        self._part = 0
+        self._recording = False
+        self.path: Path | None = None
+        self._error: BaseException | None = None
+
+    # -- called on the event loop -------------------------------------------
+    def start(self) -> Path:
+        self.config.directory.mkdir(parents=True, exist_ok=True)
+        self._open_part()
+        self._recording = True
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+        assert self.path is not None
+        return self.path
+
+    def listener(self, env: Envelope) -> None:
+        """The bus listener: never blocks; a full queue drops and counts."""
+        if not self._recording:
+            return
+        try:
+            self._queue.put_nowait(env)
+            self.stats.queued += 1
+        except queue.Full:
+            self.stats.dropped += 1
+
+    def stop(self, timeout_s: float = 10.0) -> RecorderStats:
+        """Drain the queue, finish the file (summary, indexes) and join the thread."""
+        if self._thread is None:
+            return self.stats
+        self._recording = False
+        self._queue.put(_STOP)
+        self._thread.join(timeout_s)
+        self._thread = None
+        if self._error is not None:
+            raise RuntimeError(f"recorder thread failed: {self._error!r}") from self._error
+        return self.stats
+
+    # -- writer thread --------------------------------------------------------
+    def _open_part(self) -> None:
+        suffix = "" if self._part == 0 else f".part{self._part}"
+        self.path = self.config.directory / f"{self.base_name}{suffix}.mcap"
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in _finish_part
+        w = Writer(
+            self._file,
+            chunk_size=self.config.chunk_size_bytes,
+            compression=CompressionType.ZSTD,
+        )
+        w.start(profile="", library="pipebotd")
+        meta = dict(self.metadata)
+        meta["part"] = str(self._part)
+        w.add_metadata("pipebotd", meta)
+        for att_name, data, media in self.attachments:
+            now = time.time_ns()
+            w.add_attachment(now, now, att_name, media, data)
+        w.flush()
+        self._writer = w
+        self._channels.clear()
+        self._schemas.clear()
+        self.stats.files.append(str(self.path))
+
+    def _finish_part(self) -> None:
+        if self._writer is not None:
+            self._writer.finish()
+            self._writer = None
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def _channel(self, topic: str, cls: type) -> tuple[int, SchemaInfo]:
+        info = schema_info(cls)
+        key = (topic, cls)
+        cid = self._channels.get(key)
+        if cid is None:
+            assert self._writer is not None
+            sid = self._schemas.get(cls)
+            if sid is None:
+                sid = self._writer.register_schema(info.name, "jsonschema", info.data)
+                self._schemas[cls] = sid
+            cid = self._writer.register_channel(topic, "json", sid)
+            self._channels[key] = cid
+        return cid, info
+
+    def _write(self, env: Envelope) -> None:
+        try:
+            cid, info = self._channel(env.topic, type(env.message))
+            data = info.serialize(env.message)
+        except Exception:  # an unserialisable message must not stop the recording
+            self.stats.serialize_errors += 1
+            return
+        assert self._writer is not None
+        self._writer.add_message(cid, env.log_time_ns, data, env.log_time_ns, sequence=env.seq)
+        self.stats.written += 1
+        self.stats.bytes_written += len(data)
+
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # reported by stop()
+            self._error = exc
+        finally:
+            self._finish_part()
+
+    def _loop(self) -> None:
+        interval = self.config.flush_interval_s
+        last_flush = last_disk = time.monotonic()
+        while True:
+            try:
+                item = self._queue.get(timeout=interval / 2)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                return
+            if item is not None and self._writer is not None:
+                self._write(item)
+                # Drain what is already queued without re-checking the clock each time.
+                for _ in range(5000):
+                    try:
+                        item = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item is _STOP:
+                        return
+                    self._write(item)
+            now = time.monotonic()
+            if self._writer is not None and now - last_flush >= interval:
+                self._writer.flush()
+                last_flush = now
+                if self._file is not None and self._file.tell() >= self.config.rotate_bytes:
+                    self._finish_part()
+                    self._part += 1
+                    self._open_part()
+            if self._writer is not None and now - last_disk >= 1.0:
+                last_disk = now
+                free = shutil.disk_usage(self.config.directory).free
+                if free < self.config.min_free_bytes:
+                    reason = (
+                        f"free disk space {free >> 20} MiB is below "
+                        f"{self.config.min_free_bytes >> 20} MiB: recording stopped"
+                    )
+                    self.stats.stopped_reason = reason
+                    self._finish_part()
+                    self._recording = False
+                    self.on_alarm(reason)

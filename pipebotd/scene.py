@@ -1,0 +1,95 @@
+"""The site as Foxglove sees it: pipes and supports as cylinders, the {E} → {P_i} frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipebotd.config.scenario import Scenario
+from pipebotd.foxglove import (
+    Color,
+    CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    Time,
+    Vector3,
+)
+from pipebotd.hil.world import site_geometry
+
+FRAME_E = "E"
+
+
+def _quat_mul(a: Quaternion, b: Quaternion) -> Quaternion:
+    return Quaternion(
+        w=a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z,
+        x=a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+        y=a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+        z=a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w,
+    )
+
+
+def _axis_pose(a: np.ndarray, b: np.ndarray) -> tuple[Pose, float]:
+    """Pose of a cylinder (axis along its local Z) spanning segment a→b."""
+    d = b - a
+    length = float(np.linalg.norm(d))
+    mid = (a + b) / 2
+    yaw = math.atan2(d[1], d[0])
+    pitch = math.atan2(math.hypot(d[0], d[1]), d[2])  # tilt of Z towards the segment
+    q = _quat_mul(Quaternion.from_rpy(0, 0, yaw), Quaternion.from_rpy(0, pitch, 0))
+    return Pose(position=Vector3(x=mid[0], y=mid[1], z=mid[2]), orientation=q), length
+
+
+def site_scene(scenario: Scenario, t_ns: int) -> SceneUpdate:
+    ts = Time.from_ns(t_ns)
+    entities = []
+    for g in site_geometry(scenario):
+        cylinders = []
+        for k in range(g.spec.n_pipes):
+            a, b = g.pipe_axis_e(k)
+            pose, length = _axis_pose(a, b)
+            d = g.spec.pipe_diameter_m
+            cylinders.append(
+                CylinderPrimitive(
+                    pose=pose,
+                    size=Vector3(x=d, y=d, z=length),
+                    color=Color(r=0.75, g=0.75, b=0.8, a=1.0),
+                )
+            )
+        for foot, top in g.support_legs_e():
+            pose, length = _axis_pose(foot, top)
+            r = max(g.spec.support_leg_radius_m, 0.01)
+            cylinders.append(
+                CylinderPrimitive(
+                    pose=pose,
+                    size=Vector3(x=2 * r, y=2 * r, z=length),
+                    color=Color(r=0.35, g=0.35, b=0.35, a=1.0),
+                )
+            )
+        entities.append(
+            SceneEntity(
+                timestamp=ts, frame_id=FRAME_E, id=f"array/{g.spec.name}", cylinders=cylinders
+            )
+        )
+    return SceneUpdate(entities=entities)
+
+
+def site_frames(scenario: Scenario, t_ns: int) -> FrameTransforms:
+    ts = Time.from_ns(t_ns)
+    out = []
+    for g in site_geometry(scenario):
+        o = g.origin_e
+        out.append(
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id=FRAME_E,
+                child_frame_id=f"P/{g.spec.name}",
+                translation=Vector3(x=o[0], y=o[1], z=o[2]),
+                rotation=Quaternion.from_rpy(0, 0, math.radians(g.spec.yaw_deg)),
+            )
+        )
+    return FrameTransforms(transforms=out)

@@ -1,0 +1,1 @@
+"""pipebot-log: review pipebotd's MCAP recordings."""
