@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from pydantic import BaseModel, ConfigDict
 
@@ -30,8 +30,9 @@ class Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-@dataclass(frozen=True, slots=True)
-class Envelope:
+class Envelope(NamedTuple):
+    """One published message with its log time (ns since the epoch) and bus sequence number."""
+
     topic: str
     message: Any
     log_time_ns: int
@@ -116,7 +117,7 @@ class Bus:
         for listener in self._listeners:
             listener(env)
         for sub in self._subs:
-            if sub.matches(topic):
+            if sub.pattern == topic or sub.matches(topic):
                 q = sub.queue
                 if q.full():
                     q.get_nowait()

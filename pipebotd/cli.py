@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         "--dry-run", action="store_true", help="run against the emulators of pipebot-hil"
     )
     p.add_argument("--record-dir", type=Path, default=None, help="where the MCAP recording goes")
+    p.add_argument("--summary-json", type=Path, default=None, help="also write the run summary as JSON")
     p.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -94,13 +95,17 @@ def main(argv: list[str] | None = None) -> int:
         for line in exc.problems:
             print(line, file=sys.stderr)
         return 2
-    print(
-        json.dumps(
-            {"exit_code": result.exit_code, "recording": str(result.recording), **result.summary},
-            indent=2,
-        )
-    )
+    summary = {"exit_code": result.exit_code, "recording": str(result.recording), **result.summary}
+    if args.summary_json:
+        args.summary_json.write_text(json.dumps(summary, indent=2))
+    print_summary(summary)
     return result.exit_code
+
+
+def print_summary(summary: dict[str, object]) -> None:
+    print("\n== pipebotd run summary ==")
+    for key, value in summary.items():
+        print(f"  {key}: {value}")
 
 
 if __name__ == "__main__":

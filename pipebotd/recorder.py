@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import queue
 import shutil
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -105,11 +105,14 @@ class Recorder:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
         self.base_name = name or f"pipebotd-{stamp}"
         self.stats = RecorderStats()
-        self._queue: queue.Queue[Any] = queue.Queue(config.queue_size)
+        # A deque's append and popleft are atomic: no lock on the event loop's side.
+        self._queue: deque[Any] = deque()
+        self._queue_size = config.queue_size
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._writer: Writer | None = None
         self._file: Any = None
-        self._channels: dict[tuple[str, type], int] = {}
+        self._channels: dict[tuple[str, type], tuple[int, Serializer]] = {}
         self._schemas: dict[type, int] = {}
         self._part = 0
         self._recording = False
@@ -130,18 +133,19 @@ class Recorder:
         """The bus listener: never blocks; a full queue drops and counts."""
         if not self._recording:
             return
-        try:
-            self._queue.put_nowait(env)
-            self.stats.queued += 1
-        except queue.Full:
+        if len(self._queue) >= self._queue_size:
             self.stats.dropped += 1
+            return
+        self._queue.append(env)
+        self.stats.queued += 1
 
     def stop(self, timeout_s: float = 10.0) -> RecorderStats:
         """Drain the queue, finish the file (summary, indexes) and join the thread."""
         if self._thread is None:
             return self.stats
         self._recording = False
-        self._queue.put(_STOP)
+        self._queue.append(_STOP)
+        self._wake.set()
         self._thread.join(timeout_s)
         self._thread = None
         if self._error is not None:
@@ -179,24 +183,22 @@ class Recorder:
             self._file.close()
             self._file = None
 
-    def _channel(self, topic: str, cls: type) -> tuple[int, SchemaInfo]:
+    def _channel(self, topic: str, cls: type) -> tuple[int, Serializer]:
         info = schema_info(cls)
-        key = (topic, cls)
-        cid = self._channels.get(key)
-        if cid is None:
-            assert self._writer is not None
-            sid = self._schemas.get(cls)
-            if sid is None:
-                sid = self._writer.register_schema(info.name, "jsonschema", info.data)
-                self._schemas[cls] = sid
-            cid = self._writer.register_channel(topic, "json", sid)
-            self._channels[key] = cid
-        return cid, info
+        assert self._writer is not None
+        sid = self._schemas.get(cls)
+        if sid is None:
+            sid = self._writer.register_schema(info.name, "jsonschema", info.data)
+            self._schemas[cls] = sid
+        entry = (self._writer.register_channel(topic, "json", sid), info.serialize)
+        self._channels[(topic, cls)] = entry
+        return entry
 
     def _write(self, env: Envelope) -> None:
         try:
-            cid, info = self._channel(env.topic, type(env.message))
-            data = info.serialize(env.message)
+            entry = self._channels.get((env.topic, type(env.message)))
+            cid, serialize = entry or self._channel(env.topic, type(env.message))
+            data = serialize(env.message)
         except Exception:  # an unserialisable message must not stop the recording
             self.stats.serialize_errors += 1
             return
@@ -216,23 +218,16 @@ class Recorder:
     def _loop(self) -> None:
         interval = self.config.flush_interval_s
         last_flush = last_disk = time.monotonic()
+        q = self._queue
         while True:
-            try:
-                item = self._queue.get(timeout=interval / 2)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                return
-            if item is not None and self._writer is not None:
-                self._write(item)
-                # Drain what is already queued without re-checking the clock each time.
-                for _ in range(5000):
-                    try:
-                        item = self._queue.get_nowait()
-                    except queue.Empty:
-                        break
-                    if item is _STOP:
-                        return
+            if not q:
+                self._wake.wait(min(0.02, interval / 4))
+                self._wake.clear()
+            for _ in range(min(len(q), 20_000)):
+                item = q.popleft()
+                if item is _STOP:
+                    return
+                if self._writer is not None:
                     self._write(item)
             now = time.monotonic()
             if self._writer is not None and now - last_flush >= interval:

@@ -1,0 +1,85 @@
+"""The daemon process: dry-run starts pipebot-hil, SIGTERM stops cleanly, the file is whole."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from pipebotd.hil.launcher import HilControl
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _read_topics(path: Path) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        for ch in summary.channels.values():
+            assert ch.schema_id in summary.schemas
+        for _, channel, _ in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def test_sigterm_stops_the_daemon_cleanly(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipebotd.cli", "--dry-run", "--record-dir", str(tmp_path),
+         "--duration", "600", "--summary-json", str(tmp_path / "summary.json")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    deadline = time.monotonic() + 30
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "pipebotd run summary" in out
+    path = Path(summary["recording"][0])
+    topics = _read_topics(path)
+    assert topics["site/scene"] == 1 and topics["tf"] >= 1
+    assert topics["daemon/loop_lag"] >= 1 and topics["log"] >= 2
+    assert summary["recorder_dropped"] == 0
+
+
+async def test_hil_process_serves_ports_and_control(tmp_path: Path) -> None:
+    ports_json = tmp_path / "ports.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipebotd.hil.launcher",
+         "--scenario", str(ROOT / "config/scenarios/paper-two-arrays.toml"),
+         "--ports-json", str(ports_json), "--dir", str(tmp_path / "dev")],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while not ports_json.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        ports = json.loads(ports_json.read_text())
+        ctl = HilControl(ports["control"])
+        assert (await ctl.request({"cmd": "ping"}))["ok"]
+        state = await ctl.request({"cmd": "state"})
+        assert state["world"]["contact"] == "ground"
+        assert state["world"]["position_e"] == [2.0, 2.0, 0.0]
+        for name, port in ports.items():
+            if name != "control" and not port.startswith("udp"):
+                assert os.path.exists(port), name
+        try:
+            await ctl.request({"cmd": "nonsense"})
+        except RuntimeError as exc:
+            assert "unknown command" in str(exc)
+        else:
+            raise AssertionError("an unknown command must be refused")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(10)
+    assert proc.returncode == 0

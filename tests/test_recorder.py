@@ -1,0 +1,180 @@
+"""The recorder: complete, schema'd files; rotation; the disk guard; SIGKILL and recovery."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jsonschema
+from mcap.reader import make_reader
+
+from drivers.common.sink import RawFrame
+from pipebot_log.recover import recover
+from pipebotd.bus import Bus, Message
+from pipebotd.config.models import Recorder as RecorderConfig
+from pipebotd.foxglove import Log, LogLevel, Time
+from pipebotd.recorder import Recorder
+from pipebotd.scene import site_frames, site_scene
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class BaseState(Message):
+    speed_m_s: float
+    steering_rad: float
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Fix:
+    position_e: tuple[float, float, float]
+    quality: str
+
+
+def read_all(path: Path) -> tuple[dict[str, str], list[tuple[str, dict[str, object]]]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {}
+        msgs = []
+        validators: dict[int, jsonschema.protocols.Validator] = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "json"
+            schemas[channel.topic] = schema.name
+            body = json.loads(message.data)
+            v = validators.get(schema.id)
+            if v is None:
+                sch = json.loads(schema.data)
+                v = validators[schema.id] = jsonschema.validators.validator_for(sch)(sch)
+            v.validate(body)
+            msgs.append((channel.topic, body))
+        for ch in summary.channels.values():
+            assert ch.schema_id in summary.schemas, f"channel {ch.topic} has no schema"
+    return schemas, msgs
+
+
+def test_everything_published_is_recorded_with_schemas(tmp_path: Path, paper_scenario) -> None:  # type: ignore[no-untyped-def]
+    bus = Bus()
+    rec = Recorder(RecorderConfig(directory=tmp_path), metadata={"version": "test"},
+                   attachments=[("cfg.toml", b"a = 1\n", "application/toml")])
+    path = rec.start()
+    bus.add_listener(rec.listener)
+    for i in range(500):
+        bus.publish("base/state", BaseState(speed_m_s=i / 100, steering_rad=0.1))
+        bus.publish("herkulex/raw", RawFrame.of("herkulex", "tx", bytes([0xFF, 0xFF, 7, i % 254])))
+        bus.publish("ts/fix", Fix((1.0, 2.0, float(i)), "good"))
+    t = time.time_ns()
+    bus.publish("log", Log(timestamp=Time.from_ns(t), level=LogLevel.INFO, message="hi", name="t"))
+    bus.publish("site/scene", site_scene(paper_scenario, t))
+    bus.publish("tf", site_frames(paper_scenario, t))
+    stats = rec.stop()
+    assert stats.written == 1503 and stats.dropped == 0
+    schemas, msgs = read_all(path)
+    assert schemas["log"] == "foxglove.Log"
+    assert schemas["site/scene"] == "foxglove.SceneUpdate"
+    assert schemas["tf"] == "foxglove.FrameTransforms"
+    assert schemas["base/state"].endswith("BaseState")
+    assert [m for t_, m in msgs if t_ == "herkulex/raw"][3]["data_hex"] == "ffff0703"
+    scene = next(m for t_, m in msgs if t_ == "site/scene")
+    assert len(scene["entities"]) == 2 and len(scene["entities"][0]["cylinders"]) == 3 + 4
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert [a.name for a in reader.iter_attachments()] == ["cfg.toml"]
+        meta = next(iter(reader.iter_metadata()))
+        assert meta.metadata["version"] == "test"
+
+
+def test_rotation_by_size(tmp_path: Path) -> None:
+    cfg = RecorderConfig(directory=tmp_path, rotate_bytes=1 << 20, flush_interval_s=0.05,
+                         chunk_size_bytes=64 << 10)
+    rec = Recorder(cfg, name="rot")
+    rec.start()
+    bus = Bus()
+    bus.add_listener(rec.listener)
+    for i in range(6000):
+        bus.publish("raw", RawFrame.of("x", "rx", os.urandom(300)))
+        if i % 500 == 0:
+            time.sleep(0.06)  # let the writer close chunks and check the size
+    stats = rec.stop()
+    assert len(stats.files) >= 2
+    total = sum(len(read_all(Path(f))[1]) for f in stats.files)
+    assert total == 6000
+
+
+def test_disk_guard_stops_cleanly_and_raises_an_alarm(tmp_path: Path) -> None:
+    alarms: list[str] = []
+    cfg = RecorderConfig(directory=tmp_path, min_free_bytes=1 << 60, flush_interval_s=0.1)
+    rec = Recorder(cfg, on_alarm=alarms.append)
+    path = rec.start()
+    bus = Bus()
+    bus.add_listener(rec.listener)
+    deadline = time.monotonic() + 5
+    while not alarms and time.monotonic() < deadline:
+        bus.publish("s", BaseState(speed_m_s=0.1, steering_rad=0))
+        time.sleep(0.01)
+    rec.stop()
+    assert alarms and "recording stopped" in alarms[0]
+    read_all(path)  # finished, readable
+
+
+def test_bus_drops_counted_when_recorder_queue_is_full(tmp_path: Path) -> None:
+    cfg = RecorderConfig(directory=tmp_path, queue_size=1000)
+    rec = Recorder(cfg)
+    rec.start()
+    env = _env()
+    for _ in range(200_000):
+        rec.listener(env)
+    stats = rec.stop()
+    assert stats.dropped > 0 and stats.queued + stats.dropped == 200_000
+    assert stats.written == stats.queued
+
+
+def _env():  # type: ignore[no-untyped-def]
+    from pipebotd.bus import Envelope
+
+    return Envelope("s", BaseState(speed_m_s=1.0, steering_rad=0.0), time.time_ns(), 1)
+
+
+WRITER = """
+import sys, time
+from pathlib import Path
+from pipebotd.bus import Bus
+from pipebotd.config.models import Recorder as C
+from pipebotd.recorder import Recorder
+from tests.test_recorder import BaseState
+rec = Recorder(C(directory=Path(sys.argv[1]), flush_interval_s=0.5), name="killed")
+print(rec.start(), flush=True)
+bus = Bus(); bus.add_listener(rec.listener)
+i = 0
+while True:
+    bus.publish("s", BaseState(speed_m_s=i, steering_rad=0.0)); i += 1
+    time.sleep(0.001)
+"""
+
+
+def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)], cwd=ROOT,
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    path = Path(proc.stdout.readline().strip())
+    time.sleep(3.0)
+    killed_at = time.time_ns()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    report = recover(path)
+    assert report.truncated
+    schemas, msgs = read_all(report.output)
+    assert report.messages == len(msgs) > 1000
+    values = [m["speed_m_s"] for t, m in msgs if t == "s"]
+    assert values == sorted(values) and values[0] == 0  # nothing lost in the middle
+    assert report.last_ns is not None
+    lost_s = (killed_at - report.last_ns) / 1e9
+    assert lost_s <= 1.2, f"{lost_s:.2f} s of messages lost"
