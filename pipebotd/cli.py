@@ -70,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         "--dry-run", action="store_true", help="run against the emulators of pipebot-hil"
     )
     p.add_argument("--record-dir", type=Path, default=None, help="where the MCAP recording goes")
-    p.add_argument("--summary-json", type=Path, default=None, help="also write the run summary as JSON")
+    p.add_argument(
+        "--summary-json", type=Path, default=None, help="also write the run summary as JSON"
+    )
     p.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 

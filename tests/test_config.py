@@ -31,25 +31,52 @@ def test_shipped_files_are_valid() -> None:
 # (name, file text, expected fragments of the single problem line)
 CASES = [
     ("wrong type", DRY.replace("baud = 115200", 'baud = "fast"', 1), ["herkulex.port.baud", ":6:"]),
-    ("unknown key", DRY.replace('directory = "recordings"', 'directory = "recordings"\nflush_every = 3'),
-     ["recorder.flush_every", "unknown key"]),
-    ("missing key", DRY.replace('[herkulex.port]\nurl = "hil:herkulex"\n', "[herkulex.port]\n"),
-     ["herkulex.port.url", "required key is missing"]),
-    ("missing section", DRY.replace('[microservo.port]\nurl = "hil:microservo"\nbaud = 115200\n', ""),
-     ["bad.toml: microservo: required key is missing"]),
-    ("bad toml syntax", DRY.replace("baud = 115200", "baud = = 115200", 1), [":6:", "TOML syntax error"]),
-    ("negative rate", DRY.replace("poll_hz = 10.0", "poll_hz = -5.0"),
-     ["total_station.poll_hz", "greater than 0"]),
-    ("rate too high", DRY.replace("poll_hz = 10.0", "poll_hz = 500.0"),
-     ["total_station.poll_hz", "less than or equal to 50"]),
-    ("out-of-range angle", DRY + "\n[robot]\nsteering_max_deg = 90\n",
-     ["robot.steering_max_deg", "less than or equal to 45"]),
+    (
+        "unknown key",
+        DRY.replace('directory = "recordings"', 'directory = "recordings"\nflush_every = 3'),
+        ["recorder.flush_every", "unknown key"],
+    ),
+    (
+        "missing key",
+        DRY.replace('[herkulex.port]\nurl = "hil:herkulex"\n', "[herkulex.port]\n"),
+        ["herkulex.port.url", "required key is missing"],
+    ),
+    (
+        "missing section",
+        DRY.replace('[microservo.port]\nurl = "hil:microservo"\nbaud = 115200\n', ""),
+        ["bad.toml: microservo: required key is missing"],
+    ),
+    (
+        "bad toml syntax",
+        DRY.replace("baud = 115200", "baud = = 115200", 1),
+        [":6:", "TOML syntax error"],
+    ),
+    (
+        "negative rate",
+        DRY.replace("poll_hz = 10.0", "poll_hz = -5.0"),
+        ["total_station.poll_hz", "greater than 0"],
+    ),
+    (
+        "rate too high",
+        DRY.replace("poll_hz = 10.0", "poll_hz = 500.0"),
+        ["total_station.poll_hz", "less than or equal to 50"],
+    ),
+    (
+        "out-of-range angle",
+        DRY + "\n[robot]\nsteering_max_deg = 90\n",
+        ["robot.steering_max_deg", "less than or equal to 45"],
+    ),
     ("unsupported baud", DRY.replace("baud = 115200", "baud = 115201", 1), ["herkulex.port.baud"]),
-    ("flush interval over a second",
-     DRY.replace('directory = "recordings"', 'directory = "recordings"\nflush_interval_s = 5'),
-     ["recorder.flush_interval_s"]),
-    ("setpoint rate below 20 Hz", DRY.replace("takeoff_altitude_m = 2.0", "setpoint_rate_hz = 5"),
-     ["autopilot.setpoint_rate_hz", "greater than or equal to 20"]),
+    (
+        "flush interval over a second",
+        DRY.replace('directory = "recordings"', 'directory = "recordings"\nflush_interval_s = 5'),
+        ["recorder.flush_interval_s"],
+    ),
+    (
+        "setpoint rate below 20 Hz",
+        DRY.replace("takeoff_altitude_m = 2.0", "setpoint_rate_hz = 5"),
+        ["autopilot.setpoint_rate_hz", "greater than or equal to 20"],
+    ),
 ]
 
 
@@ -77,19 +104,42 @@ def test_missing_file(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> Non
 
 
 SCENARIO_CASES = [
-    ("asymmetric gamma", SCENARIO.replace("connection = [[1, 0], [0, 1]]", "connection = [[1, 1], [0, 1]]"),
-     "not symmetric"),
-    ("gamma wrong size", SCENARIO.replace("connection = [[1, 0], [0, 1]]", "connection = [[1]]"), "2×2"),
-    ("point outside workspace", SCENARIO.replace("position_e = [4.5, 4.0, 1.5]", "position_e = [40.5, 4.0, 1.5]"),
-     "outside the workspace"),
-    ("point on unknown array", SCENARIO.replace('array = "array-1"', 'array = "array-9"'), "unknown array"),
-    ("pipes too thick for the base", SCENARIO.replace("pipe_diameter_m = 0.2", "pipe_diameter_m = 0.5", 1),
-     "arrays.0.pipe_diameter_m"),
-    ("defect on a pipe that does not exist", SCENARIO.replace("pipe = 1", "pipe = 7"), "has 3 pipes"),
+    (
+        "asymmetric gamma",
+        SCENARIO.replace("connection = [[1, 0], [0, 1]]", "connection = [[1, 1], [0, 1]]"),
+        "not symmetric",
+    ),
+    (
+        "gamma wrong size",
+        SCENARIO.replace("connection = [[1, 0], [0, 1]]", "connection = [[1]]"),
+        "2×2",
+    ),
+    (
+        "point outside workspace",
+        SCENARIO.replace("position_e = [4.5, 4.0, 1.5]", "position_e = [40.5, 4.0, 1.5]"),
+        "outside the workspace",
+    ),
+    (
+        "point on unknown array",
+        SCENARIO.replace('array = "array-1"', 'array = "array-9"'),
+        "unknown array",
+    ),
+    (
+        "pipes too thick for the base",
+        SCENARIO.replace("pipe_diameter_m = 0.2", "pipe_diameter_m = 0.5", 1),
+        "arrays.0.pipe_diameter_m",
+    ),
+    (
+        "defect on a pipe that does not exist",
+        SCENARIO.replace("pipe = 1", "pipe = 7"),
+        "has 3 pipes",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("name", "text", "fragment"), SCENARIO_CASES, ids=[c[0] for c in SCENARIO_CASES])
+@pytest.mark.parametrize(
+    ("name", "text", "fragment"), SCENARIO_CASES, ids=[c[0] for c in SCENARIO_CASES]
+)
 def test_bad_scenario(tmp_path: Path, name: str, text: str, fragment: str) -> None:
     f = tmp_path / "scenario.toml"
     f.write_text(text)
@@ -101,10 +151,12 @@ def test_bad_scenario(tmp_path: Path, name: str, text: str, fragment: str) -> No
 
 def test_serial_port_that_does_not_exist_stops_the_daemon(tmp_path: Path) -> None:
     f = tmp_path / "robot.toml"
-    f.write_text(ROBOT.replace(
-        "/etc/pipebotd/scenarios/paper-two-arrays.toml",
-        str(ROOT / "config" / "scenarios" / "paper-two-arrays.toml"),
-    ))
+    f.write_text(
+        ROBOT.replace(
+            "/etc/pipebotd/scenarios/paper-two-arrays.toml",
+            str(ROOT / "config" / "scenarios" / "paper-two-arrays.toml"),
+        )
+    )
     cfg = load_config(f)
     with pytest.raises(ConfigError) as err:
         run_daemon(cfg, RunOptions(config_path=f, record_dir=tmp_path))
@@ -116,11 +168,18 @@ def test_serial_port_that_does_not_exist_stops_the_daemon(tmp_path: Path) -> Non
 
 def test_cli_exit_status_and_no_traceback(tmp_path: Path) -> None:
     f = tmp_path / "bad.toml"
-    f.write_text(DRY.replace('directory = "recordings"', 'directory = "recordings"\nflush_every = 3'))
+    f.write_text(
+        DRY.replace('directory = "recordings"', 'directory = "recordings"\nflush_every = 3')
+    )
     proc = subprocess.run(
         [sys.executable, "-m", "pipebotd.cli", "--dry-run", "--config", str(f)],
-        capture_output=True, text=True, timeout=60, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().endswith("recorder.flush_every: unknown key (not a setting of this section)")
+    assert proc.stderr.strip().endswith(
+        "recorder.flush_every: unknown key (not a setting of this section)"
+    )

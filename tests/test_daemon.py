@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from pipebotd.hil.launcher import HilControl
@@ -32,9 +33,22 @@ def _read_topics(path: Path) -> dict[str, int]:
 
 def test_sigterm_stops_the_daemon_cleanly(tmp_path: Path) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pipebotd.cli", "--dry-run", "--record-dir", str(tmp_path),
-         "--duration", "600", "--summary-json", str(tmp_path / "summary.json")],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "pipebotd.cli",
+            "--dry-run",
+            "--record-dir",
+            str(tmp_path),
+            "--duration",
+            "600",
+            "--summary-json",
+            str(tmp_path / "summary.json"),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     deadline = time.monotonic() + 30
     while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
@@ -54,32 +68,36 @@ def test_sigterm_stops_the_daemon_cleanly(tmp_path: Path) -> None:
 
 async def test_hil_process_serves_ports_and_control(tmp_path: Path) -> None:
     ports_json = tmp_path / "ports.json"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "pipebotd.hil.launcher",
-         "--scenario", str(ROOT / "config/scenarios/paper-two-arrays.toml"),
-         "--ports-json", str(ports_json), "--dir", str(tmp_path / "dev")],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "pipebotd.hil.launcher",
+        "--scenario",
+        str(ROOT / "config/scenarios/paper-two-arrays.toml"),
+        "--ports-json",
+        str(ports_json),
+        "--dir",
+        str(tmp_path / "dev"),
+        cwd=ROOT,
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.DEVNULL,
     )
     try:
-        deadline = time.monotonic() + 20
-        while not ports_json.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
+        async with asyncio.timeout(20):
+            while not ports_json.exists():
+                await asyncio.sleep(0.05)
         ports = json.loads(ports_json.read_text())
         ctl = HilControl(ports["control"])
         assert (await ctl.request({"cmd": "ping"}))["ok"]
         state = await ctl.request({"cmd": "state"})
         assert state["world"]["contact"] == "ground"
         assert state["world"]["position_e"] == [2.0, 2.0, 0.0]
-        for name, port in ports.items():
-            if name != "control" and not port.startswith("udp"):
-                assert os.path.exists(port), name
-        try:
+        serial = {n: p for n, p in ports.items() if n != "control" and not p.startswith("udp")}
+        assert all(Path(p).is_char_device() for p in serial.values()), serial
+        with pytest.raises(RuntimeError, match="unknown command"):
             await ctl.request({"cmd": "nonsense"})
-        except RuntimeError as exc:
-            assert "unknown command" in str(exc)
-        else:
-            raise AssertionError("an unknown command must be refused")
     finally:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(10)
-    assert proc.returncode == 0
+        async with asyncio.timeout(10):
+            rc = await proc.wait()
+    assert rc == 0

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import jsonschema
 from mcap.reader import make_reader
+from pipebot_log.recover import recover
 
 from drivers.common.sink import RawFrame
-from pipebot_log.recover import recover
 from pipebotd.bus import Bus, Message
 from pipebotd.config.models import Recorder as RecorderConfig
 from pipebotd.foxglove import Log, LogLevel, Time
@@ -63,8 +63,11 @@ def read_all(path: Path) -> tuple[dict[str, str], list[tuple[str, dict[str, obje
 
 def test_everything_published_is_recorded_with_schemas(tmp_path: Path, paper_scenario) -> None:  # type: ignore[no-untyped-def]
     bus = Bus()
-    rec = Recorder(RecorderConfig(directory=tmp_path), metadata={"version": "test"},
-                   attachments=[("cfg.toml", b"a = 1\n", "application/toml")])
+    rec = Recorder(
+        RecorderConfig(directory=tmp_path),
+        metadata={"version": "test"},
+        attachments=[("cfg.toml", b"a = 1\n", "application/toml")],
+    )
     path = rec.start()
     bus.add_listener(rec.listener)
     for i in range(500):
@@ -93,8 +96,9 @@ def test_everything_published_is_recorded_with_schemas(tmp_path: Path, paper_sce
 
 
 def test_rotation_by_size(tmp_path: Path) -> None:
-    cfg = RecorderConfig(directory=tmp_path, rotate_bytes=1 << 20, flush_interval_s=0.05,
-                         chunk_size_bytes=64 << 10)
+    cfg = RecorderConfig(
+        directory=tmp_path, rotate_bytes=1 << 20, flush_interval_s=0.05, chunk_size_bytes=64 << 10
+    )
     rec = Recorder(cfg, name="rot")
     rec.start()
     bus = Bus()
@@ -161,8 +165,9 @@ while True:
 
 
 def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)], cwd=ROOT,
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
     assert proc.stdout is not None
     path = Path(proc.stdout.readline().strip())
     time.sleep(3.0)
@@ -171,7 +176,7 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
     proc.wait(10)
     report = recover(path)
     assert report.truncated
-    schemas, msgs = read_all(report.output)
+    _, msgs = read_all(report.output)
     assert report.messages == len(msgs) > 1000
     values = [m["speed_m_s"] for t, m in msgs if t == "s"]
     assert values == sorted(values) and values[0] == 0  # nothing lost in the middle

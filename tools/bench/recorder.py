@@ -18,11 +18,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from mcap.writer import CompressionType, Writer  # noqa: E402
+from mcap.writer import CompressionType, Writer
 
-from pipebotd.bus import Bus, Message  # noqa: E402
-from pipebotd.config.models import Recorder as RecorderConfig  # noqa: E402
-from pipebotd.recorder import Recorder, schema_info  # noqa: E402
+from pipebotd.bus import Bus, Message
+from pipebotd.config.models import Recorder as RecorderConfig
+from pipebotd.recorder import Recorder, schema_info
 
 
 class BaseTelemetry(Message):
@@ -40,9 +40,14 @@ class BaseTelemetry(Message):
 
 def make(i: int) -> BaseTelemetry:
     return BaseTelemetry(
-        t_mono_ns=time.monotonic_ns(), seq=i, speed_m_s=0.1234567 + i * 1e-6,
-        steering_rad=-0.0523598, position_p=(1.23456789, -0.01234567, 0.0),
-        servo_status="ok:in_position", supply_v=11.87654, at_array_end=False,
+        t_mono_ns=time.monotonic_ns(),
+        seq=i,
+        speed_m_s=0.1234567 + i * 1e-6,
+        steering_rad=-0.0523598,
+        position_p=(1.23456789, -0.01234567, 0.0),
+        servo_status="ok:in_position",
+        supply_v=11.87654,
+        at_array_end=False,
     )
 
 
@@ -64,7 +69,9 @@ def raw_writer(n: int, msgs: list[BaseTelemetry]) -> float:
 
 def through_bus(n: int, msgs: list[BaseTelemetry], directory: Path) -> tuple[float, int]:
     bus = Bus()
-    rec = Recorder(RecorderConfig(directory=directory, queue_size=max(200_000, n + 10)), name="bench")
+    rec = Recorder(
+        RecorderConfig(directory=directory, queue_size=max(200_000, n + 10)), name="bench"
+    )
     rec.start()
     bus.add_listener(rec.listener)
     t0 = time.perf_counter()
@@ -110,11 +117,15 @@ def main() -> None:
         print(f"message size: {size} bytes of JSON")
         print(f"raw mcap Writer (serialise + add_message): {raw:10,.0f} msgs/s")
         print(f"bus + recorder (publish → thread → file):  {ours:10,.0f} msgs/s  dropped {dropped}")
-        print(f"overhead: {raw / ours:.2f}× the raw writer (target ≤ 2×); "
-              f"target ≥ 50,000 msgs/s: {'met' if ours >= 50_000 else 'NOT met'}")
+        print(
+            f"overhead: {raw / ours:.2f}× the raw writer (target ≤ 2×); "
+            f"target ≥ 50,000 msgs/s: {'met' if ours >= 50_000 else 'NOT met'}"
+        )
         sent, written, drops = asyncio.run(sustained(2000.0, args.sustain_s, Path(d)))
-        print(f"sustained 2,000 msgs/s for {args.sustain_s:.0f} s: sent {sent}, written {written}, "
-              f"dropped {drops} (target 0)")
+        print(
+            f"sustained 2,000 msgs/s for {args.sustain_s:.0f} s: sent {sent}, written {written}, "
+            f"dropped {drops} (target 0)"
+        )
 
 
 if __name__ == "__main__":
