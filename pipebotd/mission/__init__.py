@@ -1,0 +1,1 @@
+"""The mission: task manager, its runner, and the messages it records."""
