@@ -101,30 +101,94 @@ class Autopilot(Section):
 
 
 class BaseControl(Section):
-    """Rolling-base waypoint following (Eq. 4–7)."""
+    """Rolling-base waypoint following (Eq. 4–7), run at ``rate_hz``.
+
+    Kp·e_p^th = 0.6 × 0.3 = 0.18 m/s ≈ v_max, so Eq. 4's two branches meet at the
+    threshold; Ki·integral_limit = 0.02 m/s bounds what the integral can add (it only
+    overcomes the speed servo's dead band near the goal, it cannot wind up). Kh = 1.2
+    saturates the ±30° steering at a 25° heading error.
+    """
 
     kp: Positive = 0.6
     ki: NonNegative = 0.1
     kh: Positive = 1.2
     e_p_threshold_m: Positive = 0.3
     goal_tolerance_m: Positive = 0.02
+    waypoint_tolerance_m: Positive = 0.1
+    """Intermediate waypoints count as reached this close (or once passed)."""
     integral_limit: Positive = 0.2
+    """Bound on ∫e_p dt (m·s)."""
+    steer_deadzone_m: NonNegative = 0.05
+    """Closer than this to the goal the bearing is noise: the steering is centred."""
+    fix_timeout_s: Positive = 0.5
+    """A total-station fix older than this is a lost fix: stop."""
+    yaw_timeout_s: Positive = 0.5
+    """Autopilot attitude older than this is a missing stream: stop."""
+    end_margin_m: NonNegative = 0.15
+    """The base centre never drives closer than this to either end of the array."""
     rate_hz: Positive = 20.0
 
 
-class ArmControl(Section):
-    """Arm kinematics and control (§III-C). Lengths chosen for a 500 mm arm (Table 4)."""
+_Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
-    upper_arm_m: Positive = 0.25
-    forearm_m: Positive = 0.25
-    shoulder_offset_0_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, -0.05]
-    guide_travel_m: Positive = 0.6
+_DEFAULT_JOINT_LIMITS_DEG: dict[str, tuple[float, float]] = {
+    "shoulder_pitch": (-90.0, 190.0),
+    "shoulder_yaw": (-150.0, 150.0),
+    "elbow": (-150.0, 150.0),
+    "wrist_roll": (-150.0, 150.0),
+    "wrist_pitch": (-120.0, 120.0),
+}
+
+
+class ArmControl(Section):
+    """Arm kinematics and control (§III-C, Fig. 16); conventions in control/arm.py.
+
+    Lengths: a 500 mm arm as in Table 4, split 200 mm upper arm + 300 mm forearm. The
+    forearm must exceed the contour's lateral reach from the gap centre (S/2 + 2A =
+    0.25 m, Eq. 13/15) because the elbow stays in the gap's plane; 0.3 m leaves margin.
+    Limits: the DRS-0101 turns 333° (1024 × 0.325°) and the micro-servos about as
+    much; the ranges below fit inside that with the zero (arm hanging) near the
+    middle. Shoulder pitch needs 190° to hold the arm raised above the array.
+    The guide (igus NS-01-17-600) gives ±0.28 m of carriage travel.
+    """
+
+    upper_arm_m: Positive = 0.2
+    forearm_m: Positive = 0.3
+    tool_length_m: NonNegative = 0.0
+    """Tool beyond the wrist centre (full pose, Eq. 11, only); 0 = TCP at the wrist."""
+    shoulder_offset_0_m: _Vec3 = [0.0, 0.0, -0.05]
+    """The shoulder centre in {0} when d0 = 0."""
+    arm_base_b_m: _Vec3 = [0.25, 0.0, -0.2]
+    """Origin of {0} in {B} (the support structure's midpoint, in front of the base)."""
+    guide_travel_m: Positive = 0.56
+    """Total travel of d0, centred on zero."""
+    joint_limits_deg: dict[str, tuple[float, float]] = _DEFAULT_JOINT_LIMITS_DEG
+    max_speed_deg_s: dict[str, float] = {
+        "shoulder_pitch": 360.0, "shoulder_yaw": 360.0, "elbow": 360.0,
+        "wrist_roll": 300.0, "wrist_pitch": 300.0,
+    }
+    guide_max_speed_m_s: Positive = 0.1
     rate_hz: Positive = 50.0
+    goal_timing: Literal["midpoint", "end_of_profile"] = "midpoint"
+    """How playtime and goal are chosen (control/trajectory.py); midpoint is §III-C's rule."""
+    playtime_quantum_s: NonNegative = 0.0112
+    """HerkuleX playtime tick."""
     collision_threshold_m: Positive = 0.03
+    collision_samples: Annotated[int, Field(ge=1, le=50)] = 2
+    """Consecutive samples above the threshold that trip the detector."""
+    contour_x0_m: float = 0.15
+    """x0 of Eq. 13–15 in {0}: the contour plane, ahead of the shoulder."""
+    contour_z0_m: float = -0.2
+    """z0 of Eq. 13–15 in {0}: the pipes' axis height (shoulder 0.15 m above it)."""
+    contour_s_pipe_m: Positive = 0.1
     contour_amplitude_m: Positive = 0.1
     contour_t_a_s: Positive = 3.0
     contour_t_b_s: Positive = 5.0
     contour_t_c_s: Positive = 8.0
+    rest_pose_deg: dict[str, float] = {"shoulder_pitch": 90.0, "elbow": 150.0}
+    """Folded above the base for flight and rolling; unnamed joints 0."""
+    lifted_pose_deg: dict[str, float] = {"shoulder_pitch": 120.0}
+    """Straight arm raised above the array while the guide moves."""
 
 
 class Mission(Section):

@@ -1,0 +1,167 @@
+"""Positioning and the rotation sequence that deploys / retrieves the arm (§III-C, §V-C).
+
+The arm rests folded above the base while flying and rolling. To deploy it:
+
+1. lift    — the shoulder raises the arm above the array (elbow straight);
+2. position — the linear guide drives the shoulder over the gap (Eq. 10's d0);
+3. rotate  — the shoulder pitches the straight arm down through the gap: the upper
+             arm stays in the X0Z0 plane through the shoulder, which is the gap's plane;
+4. unfold  — shoulder yaw and elbow bring the TCP to the operation pose under the pipes.
+
+Retrieval runs the same keyframes backwards. Keyframes are joint-space targets with
+a duration; ``JointPath`` interpolates them smoothly (cosine blend, zero speed at each
+keyframe) so the 50 Hz generator can stream them with the same playtime rule as the
+contour, and ``check_guide_moves_lifted`` verifies the one rule that keeps the arm out
+of the pipes: the guide moves only while the arm is above the array.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from pipebotd.control.arm import ALL_JOINTS, ArmJoints, ArmKinematics
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    name: str
+    joints: ArmJoints
+    duration_s: float
+    """Time to reach this keyframe from the previous one."""
+
+
+@dataclass(frozen=True)
+class DeployPoses:
+    """Joint-space poses of the sequence (defaults in ``ArmControl``)."""
+
+    rest: ArmJoints
+    lifted: ArmJoints
+    """Arm pose while the guide moves; its d0 is ignored (each keyframe sets it)."""
+    through_gap: ArmJoints
+    """The straight arm pointing down through the gap; d0 ignored."""
+
+
+def default_poses() -> DeployPoses:
+    r = math.radians
+    return DeployPoses(
+        rest=ArmJoints(0.0, r(90.0), 0.0, r(150.0), 0.0, 0.0),
+        lifted=ArmJoints(0.0, r(120.0), 0.0, 0.0, 0.0, 0.0),
+        through_gap=ArmJoints(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    )
+
+
+def _at_guide(q: ArmJoints, d0: float) -> ArmJoints:
+    d = q.as_dict()
+    d["linear_guide"] = d0
+    return ArmJoints.from_mapping(d)
+
+
+def deploy_sequence(
+    poses: DeployPoses,
+    gap_d0: float,
+    operation: ArmJoints,
+    *,
+    rest_d0: float = 0.0,
+    lift_s: float = 2.0,
+    position_s: float = 3.0,
+    rotate_s: float = 3.0,
+    unfold_s: float = 3.0,
+) -> list[Keyframe]:
+    """Rest → lift → guide to the gap → rotate down through it → operation pose."""
+    if abs(operation.linear_guide - gap_d0) > 1e-9:
+        raise ValueError("the operation pose must be at the gap's guide travel")
+    return [
+        Keyframe("rest", _at_guide(poses.rest, rest_d0), 0.0),
+        Keyframe("lift", _at_guide(poses.lifted, rest_d0), lift_s),
+        Keyframe("position", _at_guide(poses.lifted, gap_d0), position_s),
+        Keyframe("rotate", _at_guide(poses.through_gap, gap_d0), rotate_s),
+        Keyframe("unfold", operation, unfold_s),
+    ]
+
+
+def retrieve_sequence(deployed: Sequence[Keyframe], start: ArmJoints | None = None
+                      ) -> list[Keyframe]:
+    """The deploy keyframes backwards, each leg taking the time it took going out.
+
+    ``start`` replaces the first keyframe (where the arm actually is, e.g. at the end
+    of the contour); the sequence then goes back through the gap pose.
+    """
+    frames = list(deployed)
+    out: list[Keyframe] = []
+    first = start if start is not None else frames[-1].joints
+    out.append(Keyframe("start", first, 0.0))
+    for i in range(len(frames) - 2, -1, -1):
+        out.append(Keyframe("back-" + frames[i].name, frames[i].joints, frames[i + 1].duration_s))
+    return out
+
+
+def positioning(current: ArmJoints, gap_d0: float, duration_s: float = 3.0) -> list[Keyframe]:
+    """The positioning mode alone: the guide to the gap, the arm as it is."""
+    return [Keyframe("current", current, 0.0),
+            Keyframe("position", _at_guide(current, gap_d0), duration_s)]
+
+
+class JointPath:
+    """Smooth joint-space interpolation through keyframes (zero speed at each one)."""
+
+    def __init__(self, keyframes: Sequence[Keyframe]) -> None:
+        if not keyframes:
+            raise ValueError("no keyframes")
+        if any(k.duration_s < 0 for k in keyframes):
+            raise ValueError("keyframe durations must be non-negative")
+        self.keyframes = list(keyframes)
+        self._starts: list[float] = []
+        t = 0.0
+        for k in self.keyframes[1:]:
+            self._starts.append(t)
+            t += k.duration_s
+        self._duration = t
+
+    @property
+    def duration_s(self) -> float:
+        return self._duration
+
+    def at(self, t_s: float) -> ArmJoints:
+        frames = self.keyframes
+        if t_s <= 0 or len(frames) == 1:
+            return frames[0].joints
+        for i, start in enumerate(self._starts):
+            leg = frames[i + 1]
+            if t_s < start + leg.duration_s:
+                s = (t_s - start) / leg.duration_s
+                w = 0.5 - 0.5 * math.cos(math.pi * s)
+                a, b = frames[i].joints.as_dict(), leg.joints.as_dict()
+                return ArmJoints.from_mapping({n: a[n] + w * (b[n] - a[n]) for n in ALL_JOINTS})
+        return frames[-1].joints
+
+    def max_joint_speed(self) -> dict[str, float]:
+        """Peak speed of every joint (the cosine blend peaks at π/2 · Δq / T)."""
+        out = dict.fromkeys(ALL_JOINTS, 0.0)
+        for a, b in zip(self.keyframes, self.keyframes[1:], strict=False):
+            if b.duration_s <= 0:
+                continue
+            da, db = a.joints.as_dict(), b.joints.as_dict()
+            for n in ALL_JOINTS:
+                out[n] = max(out[n], math.pi / 2 * abs(db[n] - da[n]) / b.duration_s)
+        return out
+
+
+def check_guide_moves_lifted(
+    kinematics: ArmKinematics, path: JointPath, clear_z_0: float, samples: int = 400
+) -> None:
+    """Raise ValueError if the guide moves while the elbow or TCP is below clear_z_0."""
+    prev = path.at(0.0)
+    for i in range(1, samples + 1):
+        t = path.duration_s * i / samples
+        q = path.at(t)
+        if abs(q.linear_guide - prev.linear_guide) > 1e-12:
+            elbow_z = float(kinematics.elbow_0(q.linear_guide, q.shoulder_pitch)[2])
+            tcp_z = float(kinematics.fk_joints(q)[2])
+            if min(elbow_z, tcp_z) < clear_z_0:
+                raise ValueError(
+                    f"guide moving at t={t:.2f} s with the arm down to z={min(elbow_z, tcp_z):.3f}"
+                    f" m (clearance {clear_z_0:.3f} m)"
+                )
+        prev = q
