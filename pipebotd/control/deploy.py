@@ -20,8 +20,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pipebotd.control.arm import ALL_JOINTS, ArmJoints, ArmKinematics
+
+if TYPE_CHECKING:
+    from pipebotd.config.models import ArmControl
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,14 @@ class DeployPoses:
     """Arm pose while the guide moves; its d0 is ignored (each keyframe sets it)."""
     through_gap: ArmJoints
     """The straight arm pointing down through the gap; d0 ignored."""
+
+    @classmethod
+    def from_config(cls, cfg: ArmControl) -> DeployPoses:
+        def pose(deg: dict[str, float]) -> ArmJoints:
+            return ArmJoints.from_mapping({k: math.radians(v) for k, v in deg.items()})
+
+        return cls(rest=pose(cfg.rest_pose_deg), lifted=pose(cfg.lifted_pose_deg),
+                   through_gap=ArmJoints())
 
 
 def default_poses() -> DeployPoses:

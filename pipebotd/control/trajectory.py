@@ -29,12 +29,15 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from pipebotd.control.arm import ALL_JOINTS, ArmJoints, ArmKinematics, JointLimitError
 from pipebotd.frames import Vec
+
+if TYPE_CHECKING:
+    from pipebotd.config.models import ArmControl
 
 HERKULEX_TICK_S = 0.0112
 MAX_PLAYTIME_TICKS = 255
@@ -59,6 +62,17 @@ def playtime_for(timing: GoalTiming, period_s: float, quantum_s: float = HERKULE
             return period_s
         ticks = math.floor(period_s / quantum_s + 1e-9)
     return max(1, min(MAX_PLAYTIME_TICKS, ticks)) * quantum_s
+
+
+def timing_from_config(cfg: ArmControl) -> GoalTiming:
+    return GoalTiming(cfg.goal_timing)
+
+
+def max_speeds_from_config(cfg: ArmControl) -> dict[str, float]:
+    """Joint speed limits (rad/s; m/s for the guide) for the trajectory check."""
+    out = {name: math.radians(v) for name, v in cfg.max_speed_deg_s.items()}
+    out["linear_guide"] = cfg.guide_max_speed_m_s
+    return out
 
 
 def playtime_ticks(playtime_s: float, tick_s: float = HERKULEX_TICK_S) -> int:
