@@ -63,15 +63,15 @@ def test_config_gives_the_table4_arm_length() -> None:
 def test_joint_conventions() -> None:
     s = KIN.shoulder_0(0.1)
     # Hanging straight down.
-    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, 0.0), s + [0.0, 0.0, -0.5], atol=1e-12)
+    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, 0.0), s + np.array([0.0, 0.0, -0.5]), atol=1e-12)
     # Shoulder pitch 90°: the arm points forward along X0.
-    np.testing.assert_allclose(KIN.fk(0.1, math.pi / 2, 0.0, 0.0), s + [0.5, 0.0, 0.0],
+    np.testing.assert_allclose(KIN.fk(0.1, math.pi / 2, 0.0, 0.0), s + np.array([0.5, 0.0, 0.0]),
                                atol=1e-12)
     # Elbow 90°: forearm forward; then yaw 90° turns it to +Y0.
-    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, math.pi / 2), s + [0.3, 0.0, -0.2],
+    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, math.pi / 2), s + np.array([0.3, 0.0, -0.2]),
                                atol=1e-12)
     np.testing.assert_allclose(KIN.fk(0.1, 0.0, math.pi / 2, math.pi / 2),
-                               s + [0.0, 0.3, -0.2], atol=1e-12)
+                               s + np.array([0.0, 0.3, -0.2]), atol=1e-12)
     # The guide moves the shoulder along Y0.
     np.testing.assert_allclose(KIN.shoulder_0(0.2) - KIN.shoulder_0(0.0), [0.0, 0.2, 0.0])
 
@@ -123,10 +123,10 @@ def test_unreachable_and_limit_errors_are_never_silent_clamps() -> None:
     with pytest.raises(UnreachableError):
         KIN.ik([0.0, 0.0, -1.0], 0.0)  # beyond L1 + L2
     with pytest.raises(UnreachableError):
-        KIN.ik(KIN.shoulder_0(0.0) + [0.0, 0.0, -0.05], 0.0)  # inside |L1 − L2|
+        KIN.ik(KIN.shoulder_0(0.0) + np.array([0.0, 0.0, -0.05]), 0.0)  # inside |L1 − L2|
     with pytest.raises(UnreachableError):
         # Lateral reach beyond the forearm: the elbow stays in the shoulder's pitch plane.
-        KIN.ik(KIN.shoulder_0(0.0) + [0.0, 0.32, -0.2], 0.0)
+        KIN.ik(KIN.shoulder_0(0.0) + np.array([0.0, 0.32, -0.2]), 0.0)
     with pytest.raises(JointLimitError) as e:
         KIN.ik([0.3, 0.0, -0.3], 0.4)
     assert e.value.joint == "linear_guide"
