@@ -63,7 +63,8 @@ def test_config_gives_the_table4_arm_length() -> None:
 def test_joint_conventions() -> None:
     s = KIN.shoulder_0(0.1)
     # Hanging straight down.
-    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, 0.0), s + np.array([0.0, 0.0, -0.5]), atol=1e-12)
+    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, 0.0), s + np.array([0.0, 0.0, -0.5]),
+                               atol=1e-12)
     # Shoulder pitch 90°: the arm points forward along X0.
     np.testing.assert_allclose(KIN.fk(0.1, math.pi / 2, 0.0, 0.0), s + np.array([0.5, 0.0, 0.0]),
                                atol=1e-12)
