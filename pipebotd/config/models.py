@@ -114,6 +114,8 @@ class BaseControl(Section):
     kh: Positive = 1.2
     e_p_threshold_m: Positive = 0.3
     goal_tolerance_m: Positive = 0.02
+    lateral_tolerance_m: Positive = 0.05
+    """At the goal, a cross-pipe offset up to this is accepted (the linear guide absorbs it)."""
     waypoint_tolerance_m: Positive = 0.1
     """Intermediate waypoints count as reached this close (or once passed)."""
     integral_limit: Positive = 0.2

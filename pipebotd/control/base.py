@@ -16,7 +16,9 @@ changes sign with v.
 
 It stops at once — and stays stopped until ``set_path`` or ``resume`` — on a lost fix
 (no pose, or a fix older than ``fix_timeout_s``), stale yaw telemetry, or the end of
-the array; it stops at the goal within ``goal_tolerance_m``.
+the array; it stops at the goal within ``goal_tolerance_m`` (Eq. 6), or within it along
+the pipes with the cross-pipe offset under ``lateral_tolerance_m``: a tricycle on pipes
+cannot correct a sideways error in place, and the arm's guide absorbs it (Eq. 10).
 """
 
 from __future__ import annotations
@@ -81,6 +83,9 @@ class BaseGains:
     kh: float = 1.2
     e_p_threshold_m: float = 0.3
     goal_tolerance_m: float = 0.02
+    lateral_tolerance_m: float = 0.05
+    """Cross-pipe offset accepted at the goal: the base cannot roll sideways, and the
+    linear guide takes up what is left (Eq. 10 measures Δy_B at the stop)."""
     waypoint_tolerance_m: float = 0.1
     integral_limit: float = 0.2
     """|∫e_p dt| bound (m·s)."""
@@ -102,6 +107,7 @@ class BaseGains:
             kp=control.kp, ki=control.ki, kh=control.kh,
             e_p_threshold_m=control.e_p_threshold_m,
             goal_tolerance_m=control.goal_tolerance_m,
+            lateral_tolerance_m=control.lateral_tolerance_m,
             waypoint_tolerance_m=control.waypoint_tolerance_m,
             integral_limit=control.integral_limit,
             steer_deadzone_m=control.steer_deadzone_m,
@@ -310,7 +316,11 @@ class WaypointFollower:
             last = self._index == len(self._path) - 1
             e_p = position_error(wp, pose)
             if last:
-                if e_p <= g.goal_tolerance_m:
+                along = abs(wp.x_m - pose.x_m)
+                across = abs(wp.y_m - pose.y_m)
+                if e_p <= g.goal_tolerance_m or (
+                    along <= g.goal_tolerance_m and across <= g.lateral_tolerance_m
+                ):
                     return None
                 return wp
             passed = False
