@@ -229,3 +229,13 @@ def matrix_enu_to_ned() -> Mat:
 
 def matrix_flu_to_frd() -> Mat:
     return _FLU_FRD.copy()
+
+
+# --- total-station fix → body ------------------------------------------------------------
+
+
+def body_position_from_prism(prism_e: VecLike, rpy_rad: VecLike, prism_lever_arm_b: VecLike
+                             ) -> Vec:
+    """E_r_B from the prism's fix: the prism sits at ``prism_lever_arm_b`` in {B}."""
+    out: Vec = vec3(prism_e) - rotation_e_b(rpy_rad) @ vec3(prism_lever_arm_b)
+    return out

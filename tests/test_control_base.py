@@ -258,3 +258,22 @@ def test_idle_and_commanded_stop() -> None:
     f.stop()
     assert f.stop_reason is StopReason.COMMANDED
     assert f.step(BasePose(0.0, 0.0, 0.0), DT) == (0.0, 0.0)
+
+
+def test_pose_from_a_total_station_fix_and_the_autopilot_yaw() -> None:
+    from pipebotd.control.base import base_pose_in_array
+    from pipebotd.frames import body_position_from_prism
+
+    # Array heading North-East from (5, 3, 1.5); the base 1 m along it, 5 cm to its left,
+    # yawed 10° left of the pipes; the prism 12 cm above the body origin.
+    yaw_array = math.radians(45)
+    along = [math.cos(yaw_array), math.sin(yaw_array), 0.0]
+    left = [-math.sin(yaw_array), math.cos(yaw_array), 0.0]
+    body_e = [5.0 + 1.0 * along[0] + 0.05 * left[0], 3.0 + 1.0 * along[1] + 0.05 * left[1],
+              1.5 + 0.25]
+    rpy = [0.0, 0.0, yaw_array + math.radians(10)]
+    prism_e = [body_e[0], body_e[1], body_e[2] + 0.12]
+    got_body = body_position_from_prism(prism_e, rpy, [0.0, 0.0, 0.12])
+    assert got_body.tolist() == pytest.approx(body_e)
+    pose = base_pose_in_array(got_body, rpy[2], [5.0, 3.0, 1.5], yaw_array)
+    assert (pose.x_m, pose.y_m, pose.psi_rad) == pytest.approx((1.0, 0.05, math.radians(10)))

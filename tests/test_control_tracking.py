@@ -247,9 +247,9 @@ def test_detector_trips_when_a_joint_is_blocked(joint: str) -> None:
     assert run.trip is not None and det.tripped
     assert run.trip.epsilon_tcp_m > CFG.collision_threshold_m or run.trip.reason == "overload"
     assert run.trip.t_s < 3.0  # well before the contour would have ended
-    # The arm holds where it stopped: the servos' goals collapse to their positions.
+    # The arm holds where it stopped: every servo's goal is its measured position.
     for s in servos.servos.values():
-        assert s.goal == pytest.approx(s.true_position)
+        assert s.goal == pytest.approx(s.position, abs=1e-12)
     assert det.update(run.trip.t_s + 0.02, gen.goals[60].r_ref_0, gen.goals[50].goals) is None
 
 
@@ -283,3 +283,29 @@ def test_deploy_sequence_streams_within_limits_and_speeds() -> None:
     run = run_tracking(KIN, gen, servos_at(path.at(0.0)), det, settle_s=0.5)
     assert run.trip is None
     np.testing.assert_allclose(run.r_measured_0[-1], KIN.fk_joints(op), atol=0.005)
+
+
+def test_arm_motion_sends_goals_then_finishes_or_holds_once_on_a_trip() -> None:
+    from pipebotd.control.arm_motion import ArmMotion, MotionState
+
+    c = contour()
+    q0 = KIN.ik_joints(c.position(0.0), D0)
+    gen = TrajectoryGenerator.cartesian(KIN, c, D0, seed=q0)
+    expected = gen.goals
+    motion = ArmMotion(TrajectoryGenerator(KIN, expected[:3], 0.02, gen.timing),
+                       CollisionDetector(KIN, 0.03, 1))
+    for g in expected[:3]:
+        step = motion.step(ArmJoints.from_mapping(g.goals.as_dict()))
+        assert step.goals == g.goals and step.playtime_s == g.playtime_s and not step.done
+    step = motion.step(q0)
+    assert step.state is MotionState.DONE and step.goals is None
+
+    motion = ArmMotion(TrajectoryGenerator(KIN, expected, 0.02, gen.timing),
+                       CollisionDetector(KIN, 0.03, 1))
+    assert motion.step(q0).goals is not None
+    stuck = replace(q0, elbow=q0.elbow + 0.3)  # 9 cm off at the TCP
+    step = motion.step(stuck, {"elbow": False})
+    assert step.state is MotionState.TRIPPED and step.trip is not None
+    assert step.goals == stuck and step.trip.reason == "tcp_error"
+    later = motion.step(stuck)
+    assert later.goals is None and later.trip is None and later.done

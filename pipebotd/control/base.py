@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING, NamedTuple
 
-from pipebotd.frames import wrap_angle
+from pipebotd.frames import VecLike, point_e_to_p, wrap_angle, yaw_e_to_p
 
 if TYPE_CHECKING:
     from pipebotd.config.models import BaseControl, RobotGeometry
@@ -42,6 +42,14 @@ class BasePose:
     x_m: float
     y_m: float
     psi_rad: float
+
+
+def base_pose_in_array(position_e: VecLike, yaw_e_rad: float, array_origin_e: VecLike,
+                       array_yaw_rad: float) -> BasePose:
+    """(x_B, y_B, ψ_B) in {P_i} from the body position in {E} (total station, see
+    ``frames.body_position_from_prism``) and the autopilot's yaw (ENU, CCW from East)."""
+    p = point_e_to_p(position_e, array_origin_e, array_yaw_rad)
+    return BasePose(float(p[0]), float(p[1]), yaw_e_to_p(yaw_e_rad, array_yaw_rad))
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,9 @@
 """The 50 Hz arm loop run against the servo model, without I/O.
 
-This is what the daemon's async runner does each period — send the generator's goals,
-read the servos back, feed the collision detector, hold on a trip — written as a plain
-loop over ``servo_model.ArmServos`` so tests and ``tools/bench/arm_accuracy.py`` can run it.
+This is what the daemon's async runner does each period — read the servos, call
+``ArmMotion.step`` (collision detector, next goals), send the goals, hold on a trip —
+written as a plain loop over ``servo_model.ArmServos`` so tests and
+``tools/bench/arm_accuracy.py`` can run it.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipebotd.control.arm import ArmJoints, ArmKinematics
+from pipebotd.control.arm_motion import ArmMotion, MotionState
 from pipebotd.control.collision import CollisionDetector, CollisionTrip
 from pipebotd.control.servo_model import ArmServos
 from pipebotd.control.trajectory import TrajectoryGenerator
@@ -44,38 +46,43 @@ def run_tracking(
     settle_s: float = 0.0,
     record_fine: bool = False,
 ) -> TrackingRun:
-    """Run the generator to its end (plus ``settle_s``) or until the detector trips."""
+    """Run the generator to its end (plus ``settle_s``) or until the detector trips.
+
+    Each period goes through ``ArmMotion.step`` exactly as the daemon's runner does.
+    Without a detector, one with an unreachable threshold is used (it never trips).
+    """
     run = TrackingRun()
+    det = detector or CollisionDetector(kinematics, threshold_m=1e9)
+    motion = ArmMotion(generator, det)
     period = generator.period_s
     dt = period / substeps
-    last = None
     t = 0.0
-    extra = round(settle_s / period)
-    k = 0
+    settle = round(settle_s / period)
+    final_ref = np.asarray(generator.goals[-1].r_goal_0, dtype=float)
     while True:
-        g = generator.step()
-        if g is not None:
-            servos.command(g.goals.as_dict(), g.playtime_s)
-            run.commands += 1
-            last = g
-        elif k >= extra:
+        meas = ArmJoints.from_mapping(servos.measured())
+        step = motion.step(meas, servos.overloads())
+        if step.state is MotionState.DONE:
+            if settle <= 0:
+                break
+            settle -= 1
+            ref = final_ref
+        elif step.state is MotionState.TRIPPED:
+            run.trip = motion.trip
+            if step.goals is not None:
+                servos.command(step.goals.as_dict(), step.playtime_s)
+                run.commands += 1
             break
         else:
-            k += 1
-        assert last is not None
-        ref = last.r_ref_0 if g is not None else last.r_goal_0
-        meas = ArmJoints.from_mapping(servos.measured())
+            assert step.goals is not None
+            servos.command(step.goals.as_dict(), step.playtime_s)
+            run.commands += 1
+            ref = np.asarray(generator.goals[run.commands - 1].r_ref_0, dtype=float)
         r_meas = kinematics.fk_joints(meas)
         run.t_s.append(t)
-        run.r_ref_0.append(np.asarray(ref, dtype=float))
+        run.r_ref_0.append(ref)
         run.r_measured_0.append(r_meas)
-        run.epsilon_tcp_m.append(float(np.linalg.norm(np.asarray(ref) - r_meas)))
-        if detector is not None:
-            trip = detector.update(t, ref, meas, servos.overloads())
-            if trip is not None:
-                run.trip = trip
-                servos.hold()
-                break
+        run.epsilon_tcp_m.append(float(np.linalg.norm(ref - r_meas)))
         for _ in range(substeps):
             servos.step(dt)
             t += dt
