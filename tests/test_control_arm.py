@@ -318,3 +318,33 @@ def test_joint_path_passes_through_keyframes_at_rest() -> None:
     assert path.max_joint_speed()["linear_guide"] == pytest.approx(math.pi / 2 * 0.2 / 2.0)
     with pytest.raises(ValueError):
         deploy_sequence(DeployPoses.from_config(CFG), 0.15, ArmJoints(linear_guide=0.0))
+
+
+def test_arm_frame_geometry_is_consistent_with_the_rolling_base() -> None:
+    """Pipe axes at z0 in {0}; the shoulder clears the pipe tops the base rolls on."""
+    from pipebotd.config.models import RobotGeometry
+
+    robot = RobotGeometry()
+    pipe_top_b = -(robot.base_height_m + robot.roller_diameter_m / 2)
+    pipe_axis_0 = pipe_top_b - 0.1 - CFG.arm_base_b_m[2]
+    assert CFG.contour_z0_m == pytest.approx(pipe_axis_0, abs=0.005)
+    shoulder_b = CFG.arm_base_b_m[2] + CFG.shoulder_offset_0_m[2]
+    assert shoulder_b - pipe_top_b > 0.04
+    # The arm stands ahead of the front roller.
+    assert CFG.arm_base_b_m[0] > robot.roller_separation_m / 2
+
+
+def test_the_arm_goes_down_through_the_gap_clear_of_both_pipes() -> None:
+    from pipebotd.control.deploy import pipe_clearance_m
+
+    d0 = 0.15
+    gy = float(KIN.shoulder_0(d0)[1])
+    pipes = [(gy + 0.15, CFG.contour_z0_m, 0.1), (gy - 0.15, CFG.contour_z0_m, 0.1)]
+    frames = deploy_sequence(DeployPoses.from_config(CFG), d0, _operation(d0))
+    path = JointPath(frames[:4])  # rest → lift → position → rotate down through the gap
+    worst = min(pipe_clearance_m(KIN, path.at(path.duration_s * i / 400), pipes)
+                for i in range(401))
+    assert worst == pytest.approx(0.05, abs=1e-9)  # S/2 each side of the links' axis
+    # Had the guide not moved to the gap, rotating down would cut into the pipe.
+    wrong = ArmJoints(linear_guide=0.0)
+    assert pipe_clearance_m(KIN, wrong, pipes) < 0

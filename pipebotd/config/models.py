@@ -160,8 +160,13 @@ class ArmControl(Section):
     """Tool beyond the wrist centre (full pose, Eq. 11, only); 0 = TCP at the wrist."""
     shoulder_offset_0_m: _Vec3 = [0.0, 0.0, -0.05]
     """The shoulder centre in {0} when d0 = 0."""
-    arm_base_b_m: _Vec3 = [0.25, 0.0, -0.2]
-    """Origin of {0} in {B} (the support structure's midpoint, in front of the base)."""
+    arm_base_b_m: _Vec3 = [0.25, 0.0, -0.1]
+    """Origin of {0} in {B} (the support structure's midpoint, ahead of the front roller).
+
+    With the base 0.174 m under {B} and Ø 48 mm rollers the pipe tops are 0.198 m under
+    {B}; {0} 0.1 m under {B} puts the pipe axes (0.1 m below the tops) at z0 ≈ −0.2 in {0}
+    and the shoulder 5 cm above the pipe tops.
+    """
     guide_travel_m: Positive = 0.56
     """Total travel of d0, centred on zero."""
     joint_limits_deg: dict[str, tuple[float, float]] = _DEFAULT_JOINT_LIMITS_DEG

@@ -177,3 +177,30 @@ def check_guide_moves_lifted(
                     f" m (clearance {clear_z_0:.3f} m)"
                 )
         prev = q
+
+
+def pipe_clearance_m(kinematics: ArmKinematics, q: ArmJoints,
+                     pipes_yz: Sequence[tuple[float, float, float]],
+                     link_radius_m: float = 0.0) -> float:
+    """Smallest distance between the arm's links and the pipes (negative: they cut in).
+
+    Pipes run along X0 (X0 ∥ X_P), so each is a circle (y, z, radius) in the Y0Z0
+    projection; the links are the shoulder→elbow and elbow→wrist segments.
+    """
+    s = kinematics.shoulder_0(q.linear_guide)
+    e = kinematics.elbow_0(q.linear_guide, q.shoulder_pitch)
+    w = kinematics.fk_joints(q)
+    best = math.inf
+    for y, z, r in pipes_yz:
+        for a, b in ((s, e), (e, w)):
+            best = min(best, _segment_point_distance(
+                (float(a[1]), float(a[2])), (float(b[1]), float(b[2])), (y, z)) - r)
+    return best - link_radius_m
+
+
+def _segment_point_distance(a: tuple[float, float], b: tuple[float, float],
+                            c: tuple[float, float]) -> float:
+    abx, aby = b[0] - a[0], b[1] - a[1]
+    n2 = abx * abx + aby * aby
+    t = 0.0 if n2 < 1e-18 else max(0.0, min(1.0, ((c[0] - a[0]) * abx + (c[1] - a[1]) * aby) / n2))
+    return math.hypot(a[0] + t * abx - c[0], a[1] + t * aby - c[1])

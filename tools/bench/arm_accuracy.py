@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from pipebotd.config.models import ArmControl
 from pipebotd.control.arm import ArmGeometry, ArmKinematics
 from pipebotd.control.contour import CircleTrajectory, PipeContour
+from pipebotd.control.deploy import pipe_clearance_m
 from pipebotd.control.servo_model import ArmServos
 from pipebotd.control.sim import run_tracking
 from pipebotd.control.trajectory import (
@@ -175,6 +176,20 @@ def main() -> int:
     print(f"  model AT vs paper: {mid.max_time_mm:.1f} mm vs {PAPER_AT_MM:.0f} mm "
           f"(ratio {mid.max_time_mm / PAPER_AT_MM:.2f}); the model has no backlash, link "
           "compliance or gravity load")
+    gy = float(kin.shoulder_0(d0)[1])
+    half_pitch = contour.s_pipe_m / 2 + contour.amplitude_m
+    pipes = [(gy + half_pitch, contour.z0, contour.amplitude_m),
+             (gy - half_pitch, contour.z0, contour.amplitude_m)]
+    q = kin.ik_joints(contour.position(0.0), d0)
+    clear = []
+    for t_s, p in contour.samples(0.02):
+        q = kin.ik_joints(p, d0, q)
+        clear.append((pipe_clearance_m(kin, q, pipes), t_s))
+    worst, when = min(clear)
+    cut = sum(1 for c, _ in clear if c < -1e-6) / len(clear)
+    print(f"link–pipe clearance along the contour (TCP = wrist centre on the surface): "
+          f"min {1000 * worst:.0f} mm at t = {when:.2f} s; forearm inside a pipe for "
+          f"{100 * cut:.0f}% of the samples")
     print(f"wall time {wall:.1f} s")
     if not math.isfinite(mid.max_time_mm):
         return 1
