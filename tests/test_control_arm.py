@@ -348,3 +348,22 @@ def test_the_arm_goes_down_through_the_gap_clear_of_both_pipes() -> None:
     # Had the guide not moved to the gap, rotating down would cut into the pipe.
     wrong = ArmJoints(linear_guide=0.0)
     assert pipe_clearance_m(KIN, wrong, pipes) < 0
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-0.2, 0.2), st.floats(-0.3, 0.3), st.floats(-0.3, 0.3))
+def test_guide_travel_to_gap_is_eq10_when_aligned_and_exact_when_yawed(
+    y_b: float, psi: float, pipe_y: float
+) -> None:
+    from pipebotd.control.arm import guide_travel_to_gap
+    from pipebotd.frames import rot_z
+
+    gap_y = pipe_y + 0.15  # gap on the +Y side of the pipe at pipe_y (D 0.2, S 0.1)
+    aligned = guide_travel_to_gap(y_b, 0.0, gap_y)
+    assert aligned == pytest.approx(d0_for_gap(0.2, 0.1, y_b - pipe_y))
+    base_b, offset = CFG.arm_base_b_m, CFG.shoulder_offset_0_m
+    d0 = guide_travel_to_gap(y_b, psi, gap_y, base_b, offset)
+    # The shoulder of the yawed base, mapped into {P}, lands on the gap's centre line.
+    shoulder_b = np.asarray(base_b) + KIN.shoulder_0(d0)
+    shoulder_p = np.array([0.7, y_b, 0.0]) + rot_z(psi) @ shoulder_b
+    assert shoulder_p[1] == pytest.approx(gap_y, abs=1e-12)

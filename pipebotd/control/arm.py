@@ -169,6 +169,27 @@ def d0_for_gap(pipe_diameter_m: float, gap_m: float, delta_y_b_m: float) -> floa
     return (pipe_diameter_m + gap_m) / 2.0 - delta_y_b_m
 
 
+def guide_travel_to_gap(
+    y_b_p: float,
+    psi_b_rad: float,
+    gap_centre_y_p: float,
+    arm_base_b: VecLike = (0.0, 0.0, 0.0),
+    shoulder_offset_0: VecLike = (0.0, 0.0, 0.0),
+) -> float:
+    """d0 putting the shoulder over a gap's centre line at Y_P = gap_centre_y_p.
+
+    The general form of Eq. 10 for any gap and a base yawed by ψ_B on the pipes: the
+    shoulder's Y_P is y_B + (a_x sinψ + a_y cosψ) + d0 cosψ with a = arm_base_b +
+    shoulder_offset_0 in {B} ∥ {0}. With ψ_B = 0 and the gap on the +Y side of the
+    closest pipe it is exactly Eq. 10.
+    """
+    a = vec3(arm_base_b) + vec3(shoulder_offset_0)
+    c, s = math.cos(psi_b_rad), math.sin(psi_b_rad)
+    if c < 0.5:
+        raise ValueError(f"base yaw {math.degrees(psi_b_rad):.1f}° too far from the pipes")
+    return (gap_centre_y_p - y_b_p - float(a[0]) * s - float(a[1]) * c) / c
+
+
 class ArmKinematics:
     """FK (Eq. 8), IK (Eq. 9) and the full pose (Eq. 11) of the arm on its guide."""
 
@@ -279,7 +300,8 @@ class ArmKinematics:
             yaws = [seed.shoulder_yaw]
         else:
             s2 = float(p[1]) / (l2 * s3)
-            if abs(s2) > 1.0 + 1e-12:
+            # 10 nm of slack: near the stretched arm sin q3 carries float rounding.
+            if abs(float(p[1])) > l2 * s3 + 1e-8:
                 raise UnreachableError(
                     f"TCP target {target.round(4).tolist()}: lateral offset "
                     f"{float(p[1]):.4f} m exceeds what the forearm gives ({l2 * s3:.4f} m) "

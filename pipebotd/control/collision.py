@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from pipebotd.control.arm import ArmJoints, ArmKinematics
 from pipebotd.frames import VecLike, vec3
+
+if TYPE_CHECKING:
+    from pipebotd.config.models import ArmControl
 
 TripReason = Literal["tcp_error", "overload"]
 
@@ -42,6 +45,10 @@ class CollisionDetector:
         self.epsilon_tcp_m = 0.0
         self.max_epsilon_tcp_m = 0.0
         self._over = 0
+
+    @classmethod
+    def from_config(cls, kinematics: ArmKinematics, cfg: ArmControl) -> CollisionDetector:
+        return cls(kinematics, cfg.collision_threshold_m, cfg.collision_samples)
 
     @property
     def tripped(self) -> bool:
