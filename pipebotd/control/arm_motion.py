@@ -25,6 +25,7 @@ from enum import StrEnum
 from pipebotd.control.arm import ArmJoints
 from pipebotd.control.collision import CollisionDetector, CollisionTrip
 from pipebotd.control.trajectory import TrajectoryGenerator
+from pipebotd.frames import Vec
 
 
 class MotionState(StrEnum):
@@ -42,6 +43,8 @@ class ArmStep:
     epsilon_tcp_m: float
     trip: CollisionTrip | None = None
     """Set on the one period the detector trips."""
+    r_ref_0: Vec | None = None
+    """The TCP reference this period was checked against (None once finished)."""
 
     @property
     def done(self) -> bool:
@@ -70,5 +73,5 @@ class ArmMotion:
         if trip is not None:
             self.state = MotionState.TRIPPED
             self.trip = trip
-            return ArmStep(measured, self.hold_playtime_s, self.state, eps, trip)
-        return ArmStep(g.goals, g.playtime_s, MotionState.RUNNING, eps)
+            return ArmStep(measured, self.hold_playtime_s, self.state, eps, trip, g.r_ref_0)
+        return ArmStep(g.goals, g.playtime_s, MotionState.RUNNING, eps, None, g.r_ref_0)

@@ -75,9 +75,10 @@ def run_tracking(
             break
         else:
             assert step.goals is not None
+            assert step.r_ref_0 is not None
             servos.command(step.goals.as_dict(), step.playtime_s)
             run.commands += 1
-            ref = np.asarray(generator.goals[run.commands - 1].r_ref_0, dtype=float)
+            ref = np.asarray(step.r_ref_0, dtype=float)
         r_meas = kinematics.fk_joints(meas)
         run.t_s.append(t)
         run.r_ref_0.append(ref)

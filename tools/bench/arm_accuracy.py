@@ -57,13 +57,15 @@ class Result:
 
 
 def track(kin: ArmKinematics, path: CartesianPath, d0: float, timing: GoalTiming, blend: bool,
-          window: tuple[float, float], on_path: CartesianPath | None = None,
-          circle: CircleTrajectory | None = None) -> Result:
+          window: tuple[float, float], circle: CircleTrajectory | None = None,
+          time_constant_s: float | None = None) -> Result:
     q0 = kin.ik_joints(path.position(0.0), d0)
     gen = TrajectoryGenerator.cartesian(kin, path, d0, seed=q0, timing=timing)
     servos = ArmServos.herkulex_arm(q0.as_dict())
     for s in servos.servos.values():
         s.params = replace(s.params, blend=blend)
+        if time_constant_s is not None:
+            s.params = replace(s.params, time_constant_s=time_constant_s)
     run = run_tracking(kin, gen, servos, substeps=SUBSTEPS, record_fine=True)
     t = np.asarray(run.fine_t_s)
     names = ("linear_guide", "shoulder_pitch", "shoulder_yaw", "elbow")
@@ -133,6 +135,9 @@ def main() -> int:
                                                     window_circle, circle=circle)
             rows[("contour", blend, timing)] = track(kin, contour, d0, timing, blend,
                                                      window_contour)
+    sweep = {tau: track(kin, circle, 0.0, GoalTiming.MIDPOINT, True, window_circle,
+                        circle=circle, time_constant_s=tau)
+             for tau in (0.03, 0.06, 0.09, 0.12)}
     wall = time.perf_counter() - t0
 
     print(f"Table 4 — circle A = {1000 * args.radius:.0f} mm, T = {args.period:g} s, "
@@ -176,6 +181,8 @@ def main() -> int:
     print(f"  model AT vs paper: {mid.max_time_mm:.1f} mm vs {PAPER_AT_MM:.0f} mm "
           f"(ratio {mid.max_time_mm / PAPER_AT_MM:.2f}); the model has no backlash, link "
           "compliance or gravity load")
+    print("  AT vs the servo lag τ (midpoint rule): " + ", ".join(
+        f"τ {1000 * tau:.0f} ms → {r.max_time_mm:.1f} mm" for tau, r in sweep.items()))
     gy = float(kin.shoulder_0(d0)[1])
     half_pitch = contour.s_pipe_m / 2 + contour.amplitude_m
     pipes = [(gy + half_pitch, contour.z0, contour.amplitude_m),
