@@ -130,8 +130,11 @@ class SerialLink:
             await self.close()
 
     def _drop(self) -> None:
-        if self._transport is not None:
-            self._transport.abort()
+        transport = self._transport
+        if transport is not None and not transport.is_closing():
+            # serial_asyncio's transport forgets its port once closed: abort only a live one.
+            with contextlib.suppress(AttributeError, OSError):
+                transport.abort()
         self._transport = None
         self._protocol = None
         self._connected.clear()
@@ -139,7 +142,7 @@ class SerialLink:
 
     async def close(self) -> None:
         if self._transport is not None:
-            self._transport.close()
-            with contextlib.suppress(Exception):
-                await asyncio.sleep(0)
+            with contextlib.suppress(AttributeError, OSError):
+                self._transport.close()
+            await asyncio.sleep(0)
             self._drop()
