@@ -134,6 +134,16 @@ class Mission(Section):
     phase_timeout_s: Positive = 120.0
     cruise_speed_m_s: Positive = 1.0
     disarm_on_array: bool = True
+    roll_speed_m_s: Positive = 0.15
+    """Expected rolling speed, for the roll phases' timeouts (below v_max = 0.178 m/s)."""
+    timeout_margin: Annotated[float, Field(ge=1)] = 3.0
+    """A fly or roll phase times out after max(phase_timeout_s, margin × length / speed)."""
+    command_timeout_s: Positive = 15.0
+    """Arm, disarm, retract the arm, land here: each must finish within this time."""
+    link_lost_timeout_s: Positive = 10.0
+    """Airborne without MAVLink this long: the safety pilot (and PX4's own failsafe) owns it."""
+    fix_lost_hold_s: Positive = 30.0
+    """Holding in the air without a total-station fix this long: hand over to the pilot."""
 
 
 class Recorder(Section):
