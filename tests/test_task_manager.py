@@ -782,3 +782,12 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
     if state.mode is Mode.COMPLETED:
         assert v.where == "home"
         assert set(state.done_phases) | set(state.skipped_inspections) == set(range(len(phases)))
+
+
+def test_progress_names_the_command_steps_after_their_phase() -> None:
+    t = run_to(2)  # landing on array-1
+    out = t.feed(PhaseDone(2, t.state.epoch))
+    assert kinds_of(out) == ["Disarm", "SetTimer"]
+    assert tm.describe(t.state) == (
+        "RUNNING phase 3/13 land on array-1 (disarm): waiting for the autopilot to disarm"
+    )

@@ -116,6 +116,12 @@ _COMMAND_CHECKS: dict[Command, tuple[Check, ...]] = {
     Command.RETRACT_ARM: (),
     Command.LAND_NOW: (Check.LINK,),
 }
+_COMMAND_WORDS: dict[Command, str] = {
+    Command.ARM: "arm",
+    Command.DISARM: "disarm",
+    Command.RETRACT_ARM: "retract the arm",
+    Command.LAND_NOW: "land here",
+}
 _COMMAND_WAITS_FOR: dict[Command, str] = {
     Command.ARM: "the autopilot to arm",
     Command.DISARM: "the autopilot to disarm",
@@ -1157,9 +1163,14 @@ def progress(state: MissionState) -> Progress:
     """What the console, STATUS= and ``pipebotctl status`` show."""
     s = state.current
     phase = state.current_phase
+    if s is Command.DISARM:  # the disarm belongs to the landing before it
+        before = [p for p in state.program[: state.cursor] if isinstance(p, Phase)]
+        phase = before[-1] if before else phase
     if state.mode in ACTIVE_MODES and s is not None:
         waiting = step_waits_for(s)
-        title = phase.title if isinstance(s, Phase) and phase else _step_name(s)
+        title = phase.title if phase else ""
+        if isinstance(s, Command):
+            title = f"{title} ({_COMMAND_WORDS[s]})" if title else _COMMAND_WORDS[s]
     elif state.mode in SUSPENDED_MODES:
         if state.mode is Mode.LINK_LOST:
             waiting = "the MAVLink link"

@@ -1,0 +1,396 @@
+"""The operator socket and pipebotctl, over a real Unix-domain socket, on the real task manager."""
+
+from __future__ import annotations
+
+import asyncio
+import grp
+import json
+import os
+import shutil
+import socket
+import stat
+import sys
+import tempfile
+from collections.abc import AsyncIterator, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mission_plans import inspection_plan
+
+from pipebotd.mission import task_manager as tm
+from pipebotd.operator import ctl
+from pipebotd.operator.handler import TaskManagerHandler
+from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
+from pipebotd.operator.server import OperatorError, OperatorServer, RequestRefused
+from pipebotd.operator.status import mission_status
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class Control:
+    """The runner's side, minus the devices: the real task manager, actions collected."""
+
+    def __init__(self) -> None:
+        cfg = tm.TaskConfig()
+        self.state = tm.initial_state(tm.build_phases(inspection_plan(2), cfg), cfg)
+        self.actions: list[tm.Action] = []
+        self.teleops: list[BaseTeleop] = []
+        self.submit(tm.Start())
+        self.submit(tm.CommandDone(tm.Command.ARM, self.state.epoch))  # taking off now
+
+    def submit(self, event: tm.Event) -> Sequence[tm.Action]:
+        self.state, out = tm.step(self.state, event)
+        self.actions += out
+        return out
+
+    def status(self) -> OperatorStatus:
+        return mission_status(self.state, elapsed_s=83.2, position_e=(1.0, 2.5, 0.4),
+                              fix_quality="fine (prism locked)", battery_fraction=0.76,
+                              battery_voltage_v=15.9)
+
+    def describe(self) -> str:
+        return tm.describe(self.state)
+
+    async def base_teleop(self, teleop: BaseTeleop) -> str:
+        refusal = tm.base_teleop_refusal(self.state)
+        if refusal:
+            raise RequestRefused(refusal)
+        self.teleops.append(teleop)
+        return f"rolling base: {teleop.speed} m/s, {teleop.steering}° for {teleop.duration} s"
+
+
+@pytest.fixture
+def sock_dir(tmp_path: Path) -> Iterator[Path]:
+    """tmp_path, or a shorter directory when a socket path there would exceed sun_path."""
+    if len(str(tmp_path / "operator.sock")) < 100:
+        yield tmp_path
+        return
+    d = Path(tempfile.mkdtemp(prefix="op", dir="/tmp"))
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def own_group() -> str:
+    return "dialout" if os.getuid() == 0 and _group_exists("dialout") else \
+        grp.getgrgid(os.getgid()).gr_name
+
+
+def _group_exists(name: str) -> bool:
+    try:
+        grp.getgrnam(name)
+    except KeyError:
+        return False
+    return True
+
+
+Records = list[tuple[str, object]]
+
+
+@pytest.fixture
+async def served(sock_dir: Path) -> AsyncIterator[tuple[OperatorServer, Control, Records]]:
+    control = Control()
+    records: Records = []
+    server = OperatorServer(sock_dir / "run" / "operator.sock", TaskManagerHandler(control),
+                            lambda topic, msg: records.append((topic, msg)), group=own_group())
+    async with server:
+        yield server, control, records
+
+
+class Client:
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.reader, self.writer = reader, writer
+
+    async def send(self, line: bytes) -> dict[str, Any]:
+        self.writer.write(line)
+        await self.writer.drain()
+        async with asyncio.timeout(5):
+            reply = await self.reader.readline()
+        assert reply.endswith(b"\n")
+        obj = json.loads(reply)
+        assert isinstance(obj, dict)
+        return obj
+
+    async def request(self, **fields: Any) -> dict[str, Any]:
+        return await self.send(json.dumps(fields).encode() + b"\n")
+
+    async def close(self) -> None:
+        self.writer.close()
+        await self.writer.wait_closed()
+
+
+async def connect(server: OperatorServer) -> Client:
+    reader, writer = await asyncio.open_unix_connection(str(server.path))
+    return Client(reader, writer)
+
+
+async def test_socket_is_group_owned_and_0660(served: tuple[OperatorServer, Control, Records]
+                                              ) -> None:
+    server, _, _ = served
+    st = server.path.stat()
+    assert stat.S_ISSOCK(st.st_mode)
+    assert stat.S_IMODE(st.st_mode) == 0o660
+    assert st.st_gid == grp.getgrnam(own_group()).gr_gid
+
+
+async def test_status_and_every_exchange_recorded(
+    served: tuple[OperatorServer, Control, Records],
+) -> None:
+    server, _, records = served
+    c = await connect(server)
+    reply = await c.request(id=7, request="status")
+    await c.close()
+    assert reply["ok"] is True and reply["id"] == 7
+    status = OperatorStatus.model_validate(reply["result"])
+    assert status.mode == "RUNNING"
+    assert (status.phase_index, status.phase_count, status.phase_title) == (0, 13, "take-off")
+    assert status.position_e == (1.0, 2.5, 0.4)
+    assert status.battery_fraction == 0.76
+    topics = [t for t, _ in records]
+    assert topics == ["operator/request", "operator/reply"]
+    req, rep = records[0][1], records[1][1]
+    assert json.loads(req.line) == {"id": 7, "request": "status"}  # type: ignore[attr-defined]
+    assert req.peer_uid == os.getuid()  # type: ignore[attr-defined]
+    assert rep.ok and rep.request == "status"  # type: ignore[attr-defined]
+
+
+async def test_pause_resume_abort_drive_the_task_manager(
+    served: tuple[OperatorServer, Control, Records],
+) -> None:
+    server, control, _ = served
+    c = await connect(server)
+    r = await c.request(request="pause")
+    assert r["ok"] and control.state.mode is tm.Mode.PAUSED
+    assert r["result"]["message"].startswith("PAUSED")
+    r = await c.request(request="pause")
+    assert r == {"id": None, "ok": False, "error": "not possible in PAUSED"}
+    r = await c.request(request="resume")
+    assert r["ok"] and control.state.mode is tm.Mode.RUNNING
+    r = await c.request(request="return-home")
+    assert r["ok"] and control.state.mode is tm.Mode.RETURNING
+    r = await c.request(request="return-home")
+    assert not r["ok"] and "not possible in RETURNING" in r["error"]
+    r = await c.request(request="abort")
+    assert r["ok"] and control.state.mode in (tm.Mode.ABORTING, tm.Mode.ABORTED)
+    await c.close()
+
+
+async def test_base_teleop_refused_in_flight_and_validated(
+    served: tuple[OperatorServer, Control, Records],
+) -> None:
+    server, control, _ = served
+    c = await connect(server)
+    r = await c.request(request="base-teleop", speed=0.05, steering=-10, duration=2)
+    assert r == {"id": None, "ok": False, "error": "the vehicle is armed"}
+    r = await c.request(request="base-teleop", speed=0.05, steering=-10)
+    assert not r["ok"] and r["error"] == "bad base-teleop parameters: duration: Field required"
+    r = await c.send(b'{"request": "base-teleop", "speed": NaN, "steering": 0, "duration": 1}\n')
+    assert not r["ok"] and "speed" in r["error"]
+    r = await c.request(request="base-teleop", speed=0.1, steering=0, duration=60)
+    assert not r["ok"] and "duration" in r["error"]
+    await c.close()
+    assert control.teleops == []
+
+
+async def test_base_teleop_allowed_paused_on_the_ground(sock_dir: Path) -> None:
+    control = Control()
+    control.submit(tm.OperatorPause())  # paused on the ground at home, armed: refused
+    control.submit(tm.VehicleReport(armed=False, airborne=False))
+    async with OperatorServer(sock_dir / "op.sock", TaskManagerHandler(control),
+                              lambda t, m: None) as server:
+        c = await connect(server)
+        r = await c.request(request="base-teleop", speed=0.05, steering=-10, duration=2)
+        await c.close()
+    assert r["ok"], r
+    assert control.teleops == [BaseTeleop(speed=0.05, steering=-10, duration=2)]
+
+
+@pytest.mark.parametrize(
+    ("line", "error"),
+    [
+        (b"hello\n", "malformed request: not JSON"),
+        (b"[1, 2]\n", "malformed request: expected a JSON object"),
+        (b'{"id": 3}\n', 'malformed request: missing "request"'),
+        (b'{"request": 5}\n', 'malformed request: missing "request"'),
+        (b'{"request": "fly", "id": 4}\n', "unknown request 'fly' (known: status, pause,"),
+        (b'{"request": "pause", "now": true}\n', "pause takes no parameters (got now)"),
+        (b'\xff\xfe{"request"\n', "malformed request: not JSON"),
+    ],
+)
+async def test_malformed_and_unknown_requests_get_an_error_reply(
+    served: tuple[OperatorServer, Control, Records], line: bytes, error: str,
+) -> None:
+    server, control, records = served
+    before = control.state
+    c = await connect(server)
+    r = await c.send(line)
+    assert r["ok"] is False and r["error"].startswith(error)
+    r2 = await c.request(request="status")  # the connection still works
+    assert r2["ok"]
+    await c.close()
+    assert control.state is before
+    assert [t for t, _ in records] == ["operator/request", "operator/reply"] * 2
+    assert records[1][1].ok is False  # type: ignore[attr-defined]
+    if b'"id": 4' in line:
+        assert r["id"] == 4
+
+
+async def test_an_over_long_line_is_refused_and_the_server_survives(
+    served: tuple[OperatorServer, Control, Records],
+) -> None:
+    server, _, _ = served
+    c = await connect(server)
+    r = await c.send(b'{"request": "status", "pad": "' + b"x" * 10000 + b'"}\n')
+    assert not r["ok"] and "longer than" in r["error"]
+    await c.close()
+    c2 = await connect(server)
+    assert (await c2.request(request="status"))["ok"]
+    await c2.close()
+
+
+class Broken:
+    async def status(self) -> OperatorStatus:
+        raise ZeroDivisionError("oops")
+
+    async def pause(self) -> str:
+        await asyncio.sleep(10)
+        return "never"
+
+    async def resume(self) -> str:
+        raise RequestRefused("nothing to resume")
+
+    async def abort(self) -> str:
+        return "ok"
+
+    async def return_home(self) -> str:
+        return "ok"
+
+    async def base_teleop(self, teleop: BaseTeleop) -> str:
+        return "ok"
+
+
+async def test_handler_errors_and_slowness_become_error_replies(sock_dir: Path) -> None:
+    async with OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None,
+                              request_timeout_s=0.2) as server:
+        c = await connect(server)
+        r = await c.request(request="status")
+        assert r == {"id": None, "ok": False, "error": "internal error: ZeroDivisionError: oops"}
+        r = await c.request(request="pause")
+        assert r == {"id": None, "ok": False, "error": "pause: no answer within 0.2 s"}
+        r = await c.request(request="resume")
+        assert r == {"id": None, "ok": False, "error": "nothing to resume"}
+        r = await c.request(request="abort")
+        assert r == {"id": None, "ok": True, "result": {"message": "ok"}}
+        await c.close()
+        assert server.errors == 3
+
+
+async def test_closing_drops_idle_clients_and_removes_the_socket(sock_dir: Path) -> None:
+    server = OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None)
+    await server.start()
+    c = await connect(server)
+    await c.request(request="abort")
+    await server.close()
+    assert not server.path.exists()
+    assert await c.reader.read() == b""
+    await c.close()
+
+
+async def test_stale_socket_is_replaced_and_a_live_one_refused(sock_dir: Path) -> None:
+    path = sock_dir / "op.sock"
+    stale = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    stale.bind(str(path))
+    stale.close()  # the file stays, nobody listens: a dead daemon's leftover
+    async with OperatorServer(path, Broken(), lambda t, m: None) as first:
+        with pytest.raises(OperatorError, match="another daemon"):
+            await OperatorServer(path, Broken(), lambda t, m: None).start()
+        c = await connect(first)
+        assert (await c.request(request="abort"))["ok"]
+        await c.close()
+    path.write_text("not a socket")
+    with pytest.raises(OperatorError, match="not a socket"):
+        await OperatorServer(path, Broken(), lambda t, m: None).start()
+    with pytest.raises(OperatorError, match="group 'no-such-group-x' does not exist"):
+        await OperatorServer(sock_dir / "b.sock", Broken(), lambda t, m: None,
+                             group="no-such-group-x").start()
+
+
+async def test_run_serves_until_cancelled(sock_dir: Path) -> None:
+    server = OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None)
+    async with asyncio.TaskGroup() as tg:
+        task = tg.create_task(server.run())
+        for _ in range(100):
+            if server.path.exists():
+                break
+            await asyncio.sleep(0.01)
+        c = await connect(server)
+        assert (await c.request(request="abort"))["ok"]
+        await c.close()
+        task.cancel()
+    assert not server.path.exists()
+
+
+# ------------------------------------------------------------------ pipebotctl
+
+
+async def test_ctl_status_is_human_readable(
+    served: tuple[OperatorServer, Control, Records], capsys: pytest.CaptureFixture[str],
+) -> None:
+    server, control, _ = served
+    control.submit(tm.ArmCollision("tcp error 4 cm"))
+    code = await asyncio.to_thread(ctl.main, ["--socket", str(server.path), "status"])
+    out = capsys.readouterr().out
+    assert code == 0
+    lines = out.splitlines()
+    assert lines[0] == "mode      RUNNING"
+    assert "phase     1/13 take-off (retract the arm)" in lines
+    assert "position  E 1.000  N 2.500  H 0.400 m" in lines
+    assert "fix       fine (prism locked)" in lines
+    assert "battery   76% 15.9 V" in lines
+    assert "faults    arm collision: tcp error 4 cm" in lines
+    assert "elapsed   1:23" in lines
+
+
+async def test_ctl_commands_and_exit_codes(
+    served: tuple[OperatorServer, Control, Records], capsys: pytest.CaptureFixture[str],
+) -> None:
+    server, control, _ = served
+    sock = str(server.path)
+    assert await asyncio.to_thread(ctl.main, ["--socket", sock, "pause"]) == ctl.EXIT_OK
+    assert capsys.readouterr().out.startswith("PAUSED")
+    assert await asyncio.to_thread(ctl.main, ["--socket", sock, "pause"]) == ctl.EXIT_REFUSED
+    assert "pause refused: not possible in PAUSED" in capsys.readouterr().err
+    code = await asyncio.to_thread(ctl.main, ["--socket", sock, "base-teleop", "--speed", "0.05",
+                                              "--steering", "-10", "--duration", "2"])
+    assert code == ctl.EXIT_REFUSED
+    assert "base-teleop refused: the vehicle is armed" in capsys.readouterr().err
+    assert await asyncio.to_thread(ctl.main, ["--socket", sock, "--json", "resume"]) == 0
+    assert json.loads(capsys.readouterr().out)["ok"] is True
+    assert await asyncio.to_thread(ctl.main, ["--socket", sock, "return-home"]) == 0
+    assert control.state.mode is tm.Mode.RETURNING
+    assert await asyncio.to_thread(ctl.main, ["--socket", sock, "abort"]) == 0
+    assert ctl.main(["--socket", sock, "fly"]) == ctl.EXIT_USAGE
+    assert ctl.main(["--socket", sock, "base-teleop", "--speed", "1"]) == ctl.EXIT_USAGE
+
+
+def test_ctl_says_clearly_when_the_daemon_is_not_running(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    missing = tmp_path / "nothing.sock"
+    assert ctl.main(["--socket", str(missing), "status"]) == ctl.EXIT_NOT_RUNNING
+    assert capsys.readouterr().err == (
+        f"pipebotctl: pipebotd is not running (nothing listening on {missing})\n"
+    )
+
+
+async def test_pipebotctl_as_a_process(served: tuple[OperatorServer, Control, Records]) -> None:
+    server, _, _ = served
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "pipebotd.operator.ctl", "--socket", str(server.path), "status",
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    async with asyncio.timeout(30):
+        out, err = await proc.communicate()
+    assert proc.returncode == 0, err
+    assert out.decode().startswith("mode      RUNNING\nphase     1/13 take-off\n")
