@@ -546,7 +546,7 @@ def events(draw: st.DrawFn) -> Any:
             Start(), LinkLost(), LinkRestored(), PilotTakeover(), FixLost(), FixRestored(),
             OffboardRejected(), ArmCollision(), ServoFault("elbow"), LowBattery(0.2),
             GeofenceBreach(), OperatorPause(), OperatorResume(), OperatorAbort(),
-            OperatorReturnHome(),
+            OperatorReturnHome(), tm.DefectFound((1.0, 2.0, 1.3), "array-1", 0, "crack"),
         ]),
     ))
 
@@ -791,3 +791,81 @@ def test_progress_names_the_command_steps_after_their_phase() -> None:
     assert tm.describe(t.state) == (
         "RUNNING phase 3/13 land on array-1 (disarm): waiting for the autopilot to disarm"
     )
+
+
+def test_defects_are_marked_with_their_phase_and_kept_for_the_summary() -> None:
+    t = run_to(4)
+    found = tm.DefectFound((9.3, 2.9, 1.32), "array-1", 1, "corrosion", 0.02)
+    out = t.feed(found)
+    assert out == (tm.MarkDefect(tm.MarkedDefect(1, 4, found)),)
+    t.run(t.feed(PhaseDone(4, t.state.epoch)))
+    assert t.state.mode is Mode.COMPLETED
+    assert [d.found.position_e for d in t.state.defects] == [(9.3, 2.9, 1.32)]
+
+
+FAILSAFES: dict[str, tuple[Event, frozenset[Mode]]] = {
+    "link_lost": (LinkLost(), frozenset({Mode.LINK_LOST})),
+    "pilot_takeover": (PilotTakeover(), frozenset({Mode.PILOT})),
+    "fix_lost": (FixLost(), frozenset({Mode.HOLD, Mode.ROLLERS_STOPPED, Mode.RUNNING})),
+    "offboard_rejected": (OffboardRejected(), frozenset({Mode.HOLD, Mode.RUNNING})),
+    "arm_collision": (ArmCollision(), frozenset({Mode.RUNNING, Mode.RETURNING})),
+    "servo_fault": (ServoFault("shoulder_pitch"), frozenset({Mode.RUNNING, Mode.RETURNING})),
+    "low_battery": (LowBattery(0.2), frozenset({Mode.RETURNING})),
+    "geofence_breach": (GeofenceBreach(), frozenset({Mode.ABORTING})),
+}
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 60), st.sampled_from(sorted(FAILSAFES)),
+       st.sampled_from(["continue", "abort"]))
+def test_a_failsafe_anywhere_in_the_mission_reaches_its_safe_state(
+    completions: int, name: str, on_fault: str
+) -> None:
+    cfg = TaskConfig(on_arm_fault=on_fault)  # type: ignore[arg-type]
+    t = Trace(tm.initial_state(tm.build_phases(inspection_plan(2), cfg), cfg))
+    todo = list(t.feed(Start()))
+    while completions > 0 and todo and not t.state.terminal:
+        a = todo.pop(0)
+        for r in reports(a):
+            todo += t.feed(r)
+        c = completion(a)
+        if c is not None:
+            todo += t.feed(c)
+            completions -= 1
+    if t.state.terminal:
+        return
+    before = t.state
+    event, safe = FAILSAFES[name]
+    out = t.feed(event)
+    s = t.state
+    assert s.mode in safe, (name, tm.describe(before), tm.describe(s))
+    if name == "fix_lost" and s.mode is Mode.RUNNING:
+        assert not (isinstance(s.current, Phase) and Check.FIX in s.current.checks)
+    if name == "offboard_rejected" and s.mode is Mode.RUNNING:
+        assert not before.facts.airborne  # only a flying phase holds
+    if name in ("arm_collision", "servo_fault"):
+        assert StopArm() in out
+        if on_fault == "continue":
+            assert s.mode is Mode.RUNNING and s.current is Command.RETRACT_ARM
+        else:
+            assert s.mode is Mode.RETURNING and s.program[0] is Command.RETRACT_ARM
+    if name == "low_battery":
+        assert s.program[-1] is Command.DISARM
+        kinds = [p.kind for p in s.program if isinstance(p, Phase)]
+        assert kinds in ([], [K.FLY, K.LAND], [K.TAKEOFF, K.FLY, K.LAND])
+        assert (K.TAKEOFF in kinds) == (not before.facts.airborne
+                                        and before.facts.on_array is not None)
+    if name == "pilot_takeover":
+        assert any(isinstance(a, HandToPilot) for a in out)
+    # and from there a faithful runner (and an operator who resumes) finishes safely
+    out = (*todo, *out)  # what was still pending (stale epochs are ignored)
+    for _ in range(5):
+        t.run(out)
+        if t.state.terminal:
+            break
+        out = t.feed(LinkRestored() if t.state.mode is Mode.LINK_LOST else
+                     FixRestored() if t.state.hold_reason is tm.HoldReason.FIX else
+                     OperatorResume())
+    assert t.state.terminal, tm.describe(t.state)
+    if t.state.mode is not Mode.PILOT:
+        assert not t.state.facts.armed and not t.state.facts.airborne

@@ -382,6 +382,18 @@ class GeofenceBreach:
 
 
 @dataclass(frozen=True, slots=True)
+class DefectFound:
+    """The inspection sensor saw a defect along the contour (§II-B: "marked on the map")."""
+
+    position_e: tuple[float, float, float]
+    """Where, in {E} (m)."""
+    array: str | None = None
+    pipe: int | None = None
+    kind: str = "defect"
+    size_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class OperatorPause:
     request: ClassVar[str] = "pause"
 
@@ -421,6 +433,7 @@ Event = (
     | ServoFault
     | LowBattery
     | GeofenceBreach
+    | DefectFound
     | OperatorEvent
 )
 
@@ -516,6 +529,22 @@ class Finish:
 
 
 @dataclass(frozen=True, slots=True)
+class MarkDefect:
+    """Put the defect on the map (record it; list it in the run summary)."""
+
+    defect: MarkedDefect
+
+
+@dataclass(frozen=True, slots=True)
+class MarkedDefect:
+    number: int
+    """1, 2, … in the order found."""
+    phase: int | None
+    """The inspect phase during which it was found."""
+    found: DefectFound
+
+
+@dataclass(frozen=True, slots=True)
 class Rejected:
     """An operator request (or Start) that the current state does not allow."""
 
@@ -533,6 +562,7 @@ Action = (
     | SetTimer
     | CancelTimer
     | Finish
+    | MarkDefect
     | Rejected
 )
 
@@ -595,6 +625,7 @@ class MissionState:
     faults: tuple[str, ...] = ()
     done_phases: tuple[int, ...] = ()
     skipped_inspections: tuple[int, ...] = ()
+    defects: tuple[MarkedDefect, ...] = ()
 
     @property
     def current(self) -> Step | None:
@@ -1072,6 +1103,13 @@ def _on_geofence(state: MissionState, event: Event) -> Result:
     return _begin_abort(state, text)
 
 
+def _on_defect(state: MissionState, event: Event) -> Result:
+    assert isinstance(event, DefectFound)
+    s = state.current
+    marked = MarkedDefect(len(state.defects) + 1, s.index if isinstance(s, Phase) else None, event)
+    return replace(state, defects=(*state.defects, marked)), (MarkDefect(marked),)
+
+
 def _on_pause(state: MissionState, event: Event) -> Result:
     return _suspend(state, Mode.PAUSED, HoldReason.OPERATOR)
 
@@ -1113,6 +1151,7 @@ def _table() -> dict[tuple[Mode, type], Handler]:
         t[mode, LowBattery] = _on_low_battery
         t[mode, GeofenceBreach] = _on_geofence
         t[mode, OperatorAbort] = _on_abort
+        t[mode, DefectFound] = _on_defect
         if mode is not Mode.LINK_LOST:
             t[mode, LinkLost] = _on_link_lost
     for mode in (Mode.RUNNING, Mode.RETURNING):
