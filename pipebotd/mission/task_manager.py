@@ -721,7 +721,9 @@ def _enter_step(state: MissionState, pre: tuple[Action, ...] = ()) -> Result:
     if Check.LINK in failed:
         return _suspend(state, Mode.LINK_LOST, HoldReason.LINK, pre)
     if Check.FIX in failed:
-        return _suspend(state, _fix_lost_mode(state), HoldReason.FIX, pre)
+        # not started yet: hold only if flying; on the ground nothing moves
+        mode = Mode.HOLD if state.facts.airborne else Mode.ROLLERS_STOPPED
+        return _suspend(state, mode, HoldReason.FIX, pre)
     fix = _REDO.get(failed)
     if isinstance(s, Phase) and fix is not None and s.kind in fix[0]:
         # PX4 disarmed by itself before a take-off, or armed on an array: redo the command.
@@ -745,6 +747,7 @@ _REDO: dict[tuple[Check, ...], tuple[frozenset[SegmentKind], Command]] = {
 
 
 def _fix_lost_mode(state: MissionState) -> Mode:
+    """For a fix lost while a step runs: a take-off or landing under way holds too."""
     s = state.current
     in_air_phase = isinstance(s, Phase) and s.kind in (
         SegmentKind.TAKEOFF, SegmentKind.FLY, SegmentKind.LAND
