@@ -286,14 +286,23 @@ async def test_handler_errors_and_slowness_become_error_replies(sock_dir: Path) 
 
 
 async def test_closing_drops_idle_clients_and_removes_the_socket(sock_dir: Path) -> None:
-    server = OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None)
-    await server.start()
-    c = await connect(server)
-    await c.request(request="abort")
-    await server.close()
-    assert not server.path.exists()
-    assert await c.reader.read() == b""
-    await c.close()
+    loop = asyncio.get_running_loop()
+    problems: list[dict[str, Any]] = []
+    loop.set_exception_handler(lambda _loop, context: problems.append(context))
+    try:
+        server = OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None)
+        await server.start()
+        c = await connect(server)
+        await c.request(request="abort")
+        await server.close()
+        assert not server.path.exists()
+        assert await c.reader.read() == b""
+        await c.close()
+        for _ in range(5):
+            await asyncio.sleep(0)
+    finally:
+        loop.set_exception_handler(None)
+    assert problems == []  # no "Exception in callback" from a cancelled client task
 
 
 async def test_stale_socket_is_replaced_and_a_live_one_refused(sock_dir: Path) -> None:

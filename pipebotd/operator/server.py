@@ -107,6 +107,7 @@ class OperatorServer:
         self.max_connections = max_connections
         self._server: asyncio.Server | None = None
         self._connections: set[asyncio.Task[None]] = set()
+        self._closing = False
         self._ids = itertools.count(1)
         self.requests = 0
         self.errors = 0
@@ -132,6 +133,7 @@ class OperatorServer:
         raise OperatorError(f"another daemon is serving {self.path}")
 
     async def start(self) -> None:
+        self._closing = False
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._take_over_path()
         gid = -1
@@ -154,6 +156,7 @@ class OperatorServer:
                  mode=oct(self.mode))
 
     async def close(self) -> None:
+        self._closing = True
         if self._server is not None:
             self._server.close()
             self._server = None
@@ -216,6 +219,12 @@ class OperatorServer:
                 await self._reply(writer, conn, name, reply)
         except (ConnectionError, BrokenPipeError):
             return
+        except asyncio.CancelledError:
+            # close() cancels the connections. asyncio (3.11) asks a finished client task
+            # for its exception, which raises for a cancelled one: end it normally instead.
+            if self._closing:
+                return
+            raise
         finally:
             self._connections.discard(task)
             await self._close_writer(writer)
