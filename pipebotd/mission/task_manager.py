@@ -43,6 +43,26 @@ phase failed /      the phase's safe exit: take-off → land here; fly/land →
 timed out           HOLD; roll → ROLLERS_STOPPED; inspect → as an arm fault
 operator abort      ABORTING → ABORTED (landed and disarmed) or PILOT
 ==================  ===========================================================
+
+The runner's contract (what the async runner does with each action):
+
+- ``StartPhase(phase, epoch)``: cancel whatever phase task runs, run this one
+  (resumable: from wherever the vehicle is), answer ``PhaseDone(phase.index,
+  epoch)`` or ``PhaseFailed(phase.index, epoch, reason)``. Return-home phases
+  (``phase.return_home``) have indices from ``len(phases)`` on; their take-off
+  has no waypoint (straight up to the take-off altitude), their fly segment one
+  (above home).
+- ``Arm/Disarm/RetractArm/LandNow(epoch)``: do it, answer ``CommandDone(command,
+  epoch)`` or ``CommandFailed(command, epoch, reason)``.
+- ``SetTimer(epoch, timeout_s, …)``: (re)arm the one timer, send
+  ``Timeout(epoch)`` when it expires; ``CancelTimer``: disarm it.
+- ``Hold``: stop the phase task, PX4 hold. ``StopRollers``: stop the phase task,
+  zero speed to the base. ``StopArm``: no new arm goals. ``HandToPilot``: stop
+  sending anything to the autopilot. ``MarkDefect``: record it (the map).
+  ``Finish``: the mission is over (exit code, summary). ``Rejected``: the reply
+  to the operator request just submitted.
+- Feed ``VehicleReport(armed, airborne)`` whenever telemetry changes either, and
+  the failsafe events as the drivers and detectors raise them.
 """
 
 from __future__ import annotations
