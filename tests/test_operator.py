@@ -403,3 +403,39 @@ async def test_pipebotctl_as_a_process(served: tuple[OperatorServer, Control, Re
         out, err = await proc.communicate()
     assert proc.returncode == 0, err
     assert out.decode().startswith("mode      RUNNING\nphase     1/13 take-off\n")
+
+
+def test_ctl_on_a_stale_socket_file_says_not_running(
+    sock_dir: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    path = sock_dir / "stale.sock"
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.bind(str(path))
+    s.close()
+    assert ctl.main(["--socket", str(path), "status"]) == ctl.EXIT_NOT_RUNNING
+    assert "pipebotd is not running" in capsys.readouterr().err
+
+
+async def test_ctl_when_the_daemon_hangs_up_or_stays_silent(
+    sock_dir: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    async def hang_up(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        await reader.readline()
+        writer.close()
+
+    async def silent(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        await reader.read()  # until the client gives up
+        writer.close()
+
+    for handler, expected in ((hang_up, "closed the connection without answering"),
+                              (silent, "did not answer within 0.3 s")):
+        path = sock_dir / f"{handler.__name__}.sock"
+        server = await asyncio.start_unix_server(handler, path=str(path))
+        try:
+            code = await asyncio.to_thread(
+                ctl.main, ["--socket", str(path), "--timeout", "0.3", "status"])
+        finally:
+            server.close()
+            await server.wait_closed()
+        assert code == ctl.EXIT_NO_ANSWER
+        assert expected in capsys.readouterr().err

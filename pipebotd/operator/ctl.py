@@ -44,6 +44,12 @@ def call(path: Path, request: dict[str, Any], timeout_s: float = 10.0) -> dict[s
         except PermissionError as exc:
             raise CtlError(f"permission denied on {path}: are you in the daemon's group "
                            "(pipebot)?", EXIT_PERMISSION) from exc
+        except TimeoutError as exc:
+            raise CtlError(f"pipebotd did not accept the connection within {timeout_s:g} s",
+                           EXIT_NO_ANSWER) from exc
+        except OSError as exc:
+            raise CtlError(f"cannot connect to {path}: {exc.strerror or exc}",
+                           EXIT_NOT_RUNNING) from exc
         try:
             sock.sendall(encode(request))
             buf = b""
