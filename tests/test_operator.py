@@ -439,3 +439,30 @@ async def test_ctl_when_the_daemon_hangs_up_or_stays_silent(
             await server.wait_closed()
         assert code == ctl.EXIT_NO_ANSWER
         assert expected in capsys.readouterr().err
+
+
+async def test_connections_beyond_the_limit_are_refused_politely(sock_dir: Path) -> None:
+    async with OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None,
+                              max_connections=1) as server:
+        first = await connect(server)
+        assert (await first.request(request="abort"))["ok"]
+        second = await connect(server)
+        async with asyncio.timeout(5):
+            line = await second.reader.readline()
+        assert json.loads(line) == {"id": None, "ok": False,
+                                    "error": "too many operator connections"}
+        assert await second.reader.read() == b""
+        await second.close()
+        assert (await first.request(request="abort"))["ok"]
+        await first.close()
+        assert server.refused_connections == 1
+
+
+async def test_a_failing_recorder_does_not_silence_the_operator(sock_dir: Path) -> None:
+    def broken_record(topic: str, msg: object) -> None:
+        raise RuntimeError("disk full")
+
+    async with OperatorServer(sock_dir / "op.sock", Broken(), broken_record) as server:
+        c = await connect(server)
+        assert (await c.request(request="abort"))["ok"]
+        await c.close()

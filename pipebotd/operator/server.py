@@ -201,7 +201,7 @@ class OperatorServer:
                 try:
                     line = await reader.readline()
                 except (ValueError, asyncio.LimitOverrunError):
-                    self.record("operator/request", OperatorRequestRecord(
+                    self._record("operator/request", OperatorRequestRecord(
                         connection=conn, peer_uid=uid, line=f"<over {MAX_LINE_BYTES} bytes>"))
                     await self._reply(writer, conn, None, {
                         "id": None, "ok": False,
@@ -213,7 +213,7 @@ class OperatorServer:
                 text = line.decode("utf-8", errors="replace").rstrip("\r\n")
                 if not text.strip():
                     continue
-                self.record("operator/request",
+                self._record("operator/request",
                             OperatorRequestRecord(connection=conn, peer_uid=uid, line=text))
                 name, reply = await self._answer(line)
                 await self._reply(writer, conn, name, reply)
@@ -229,6 +229,12 @@ class OperatorServer:
             self._connections.discard(task)
             await self._close_writer(writer)
 
+    def _record(self, topic: str, msg: object) -> None:
+        try:
+            self.record(topic, msg)
+        except Exception:  # the recorder's problem must not silence the operator
+            log.exception("recording an operator exchange failed", topic=topic)
+
     @staticmethod
     async def _close_writer(writer: asyncio.StreamWriter) -> None:
         writer.close()
@@ -242,7 +248,7 @@ class OperatorServer:
         except (TypeError, ValueError) as exc:
             reply = {"id": None, "ok": False, "error": f"internal error: reply not JSON: {exc}"}
             data = encode(reply)
-        self.record("operator/reply", OperatorReplyRecord(
+        self._record("operator/reply", OperatorReplyRecord(
             connection=conn, request=name, ok=bool(reply.get("ok")), reply=data.decode().rstrip()))
         writer.write(data)
         await writer.drain()
