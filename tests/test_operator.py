@@ -466,3 +466,12 @@ async def test_a_failing_recorder_does_not_silence_the_operator(sock_dir: Path) 
         c = await connect(server)
         assert (await c.request(request="abort"))["ok"]
         await c.close()
+
+
+async def test_idle_clients_are_dropped(sock_dir: Path) -> None:
+    async with OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None,
+                              idle_timeout_s=0.2) as server:
+        c = await connect(server)
+        async with asyncio.timeout(5):
+            assert await c.reader.read() == b""  # the server hung up on us
+        await c.close()

@@ -97,6 +97,7 @@ class OperatorServer:
         mode: int = 0o660,
         request_timeout_s: float = 5.0,
         max_connections: int = 8,
+        idle_timeout_s: float = 60.0,
     ) -> None:
         self.path = Path(path)
         self.handler = handler
@@ -105,6 +106,7 @@ class OperatorServer:
         self.mode = mode
         self.request_timeout_s = request_timeout_s
         self.max_connections = max_connections
+        self.idle_timeout_s = idle_timeout_s
         self._server: asyncio.Server | None = None
         self._connections: set[asyncio.Task[None]] = set()
         self._closing = False
@@ -190,8 +192,9 @@ class OperatorServer:
         conn = next(self._ids)
         if len(self._connections) >= self.max_connections:
             self.refused_connections += 1
-            await self._reply(writer, conn, None, {"id": None, "ok": False,
-                                                   "error": "too many operator connections"})
+            with contextlib.suppress(ConnectionError, BrokenPipeError):
+                await self._reply(writer, conn, None, {"id": None, "ok": False,
+                                                       "error": "too many operator connections"})
             await self._close_writer(writer)
             return
         self._connections.add(task)
@@ -199,7 +202,10 @@ class OperatorServer:
         try:
             while True:
                 try:
-                    line = await reader.readline()
+                    async with asyncio.timeout(self.idle_timeout_s):
+                        line = await reader.readline()
+                except TimeoutError:
+                    return  # an idle client must not hold one of the few slots for ever
                 except (ValueError, asyncio.LimitOverrunError):
                     self._record("operator/request", OperatorRequestRecord(
                         connection=conn, peer_uid=uid, line=f"<over {MAX_LINE_BYTES} bytes>"))
