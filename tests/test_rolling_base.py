@@ -1,0 +1,298 @@
+"""RollingBaseClient against the board emulator over a real pty, and the base's physics."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.common.errors import LinkError
+from drivers.common.sink import DeviceEvent, RawFrame
+from drivers.rolling_base.client import (
+    RollingBaseClient,
+    RollingBaseRefused,
+    RollingBaseTelemetry,
+    RollingBaseTimeout,
+)
+from drivers.rolling_base.codec import Frame, FrameBuffer, Ping, Result
+from drivers.rolling_base.emulator import RollingBaseEmulator, RollingBaseModel
+from pipebotd.config.scenario import Scenario
+from pipebotd.hil.pty import PtyPort
+from pipebotd.hil.world import World
+
+V_MAX = RollingBaseModel().v_max_m_s
+
+
+@dataclass
+class Rig:
+    world: World
+    emu: RollingBaseEmulator
+    port: PtyPort
+    client: RollingBaseClient
+    published: list[tuple[str, object]] = field(default_factory=list)
+
+    def events(self, kind: str) -> list[DeviceEvent]:
+        return [m for t, m in self.published if isinstance(m, DeviceEvent) and m.kind == kind]
+
+    def telemetry(self) -> list[RollingBaseTelemetry]:
+        return [m for t, m in self.published if isinstance(m, RollingBaseTelemetry)]
+
+
+def land_on_array(world: World, index: int = 0, x_p: float = 1.0) -> None:
+    arr = world.arrays[index]
+    world.vehicle.position_e = arr.to_e([x_p, 0.0, 0.174])
+    world.vehicle.rpy_rad = np.array([0.0, 0.0, math.radians(arr.spec.yaw_deg)])
+    world.vehicle.contact = "array"
+    world.vehicle.array_index = index
+
+
+@pytest.fixture
+async def rig(paper_scenario: Scenario, hil_dir: Path) -> AsyncIterator[Rig]:
+    world = World(paper_scenario)
+    emu = RollingBaseEmulator(world, step_physics=True)
+    port = PtyPort("rolling-base", emu, hil_dir, 115200)
+    port.open()
+    published: list[tuple[str, object]] = []
+    client = RollingBaseClient(
+        port.path, 115200, lambda t, m: published.append((t, m)),
+        request_timeout_s=0.1, reconnect_interval_s=0.05,
+    )
+    r = Rig(world, emu, port, client, published)
+    async with asyncio.TaskGroup() as tg:
+        emu_task = tg.create_task(emu.run())
+        client_task = tg.create_task(client.run())
+        await client.wait_connected(3.0)
+        try:
+            yield r
+        finally:
+            client_task.cancel()
+            emu_task.cancel()
+            emu.cancel_pending()
+            port.close()
+
+
+async def drive_for(client: RollingBaseClient, seconds: float, v: float, g: float) -> None:
+    loop = asyncio.get_running_loop()
+    end = loop.time() + seconds
+    while loop.time() < end:
+        await client.command(v, g)
+        await asyncio.sleep(0.05)
+
+
+async def test_ping_reports_version_and_telemetry_flows(rig: Rig) -> None:
+    v = await rig.client.ping()
+    assert (v.major, v.minor) == (1, 0) and v.timeout_ms == 300
+    tel = await rig.client.wait_telemetry(1.0)
+    assert tel.state == "disabled" and tel.supply_v == pytest.approx(12.3)
+    assert any(isinstance(m, RawFrame) and m.direction == "rx" for _, m in rig.published)
+
+
+async def test_drive_moves_the_vehicle_along_the_array(rig: Rig) -> None:
+    land_on_array(rig.world, 0, 0.5)
+    x0 = rig.world.arrays[0].to_p(rig.world.vehicle.position_e)[0]
+    await rig.client.enable()
+    await drive_for(rig.client, 1.2, 0.15, 0.0)
+    tel = rig.client.telemetry
+    assert tel is not None and tel.state == "enabled"
+    assert tel.roller_speed_m_s == pytest.approx(0.15, abs=0.01)
+    x1 = rig.world.arrays[0].to_p(rig.world.vehicle.position_e)[0]
+    # 0.4 m/s² ramp then 0.15 m/s: about 0.15 m in 1.2 s
+    assert 0.1 < x1 - x0 < 0.2
+    assert abs(rig.world.arrays[0].to_p(rig.world.vehicle.position_e)[1]) < 1e-6
+
+
+async def test_speed_and_steering_are_clamped_to_the_servo_limits(rig: Rig) -> None:
+    land_on_array(rig.world, 0, 0.5)
+    await rig.client.enable()
+    assert await rig.client.command(1.0, math.radians(45)) is Result.CLAMPED
+    await drive_for(rig.client, 1.0, 1.0, math.radians(45))
+    tel = rig.client.telemetry
+    assert tel is not None
+    assert tel.speed_cmd_m_s == pytest.approx(V_MAX, abs=1e-3)
+    assert tel.steering_rad == pytest.approx(math.radians(30), abs=1e-3)
+    assert V_MAX == pytest.approx(0.178, abs=1e-3)
+
+
+async def test_steering_slews_rather_than_jumps(rig: Rig) -> None:
+    await rig.client.enable()
+    await rig.client.command(0.0, math.radians(30))
+    tel = await rig.client.wait_telemetry(1.0)
+    tel = await rig.client.wait_telemetry(1.0)
+    assert 0 < tel.steering_rad < math.radians(10)
+
+
+async def test_board_stops_by_itself_when_commands_stop(rig: Rig) -> None:
+    land_on_array(rig.world, 0, 0.5)
+    await rig.client.enable()
+    await drive_for(rig.client, 0.6, 0.15, 0.0)
+    # the daemon stops sending: within the 0.3 s timeout the board stops
+    await asyncio.sleep(0.45)
+    tel = rig.client.telemetry
+    assert tel is not None and tel.state == "timed_out" and tel.speed_cmd_m_s == 0.0
+    await asyncio.sleep(0.6)  # 0.4 m/s² from 0.15 m/s stops in under 0.4 s
+    x_a = rig.world.vehicle.position_e.copy()
+    await asyncio.sleep(0.2)
+    assert np.linalg.norm(rig.world.vehicle.position_e - x_a) < 1e-6
+    assert rig.emu.timeouts == 1
+    # commands resume: so does the base
+    await drive_for(rig.client, 0.2, 0.1, 0.0)
+    assert rig.client.telemetry is not None and rig.client.telemetry.state == "enabled"
+
+
+async def test_missing_command_stream_fault_stops_the_base(rig: Rig) -> None:
+    land_on_array(rig.world, 0, 0.5)
+    await rig.client.enable()
+    await drive_for(rig.client, 0.3, 0.15, 0.0)
+    rig.emu.faults.update({"ignore_commands": True})
+    with pytest.raises(RollingBaseTimeout):
+        await rig.client.command(0.15, 0.0)
+    await asyncio.sleep(0.5)
+    tel = rig.client.telemetry
+    assert tel is not None and tel.state == "timed_out"
+
+
+async def test_base_stops_at_the_array_end_and_reports_it(rig: Rig) -> None:
+    length = rig.world.arrays[0].spec.length_m
+    land_on_array(rig.world, 0, length - 0.2)
+    await rig.client.enable()
+    await drive_for(rig.client, 1.5, 0.178, 0.0)
+    x = rig.world.arrays[0].to_p(rig.world.vehicle.position_e)[0]
+    assert x == pytest.approx(length - 0.11, abs=1e-6)
+    assert rig.world.vehicle.at_array_end
+    tel = rig.client.telemetry
+    assert tel is not None and tel.at_array_end and tel.roller_speed_m_s == 0.0
+    assert rig.events("array_end")
+    # backing off clears it
+    await drive_for(rig.client, 0.8, -0.1, 0.0)
+    assert not rig.world.vehicle.at_array_end
+    assert rig.world.arrays[0].to_p(rig.world.vehicle.position_e)[0] < length - 0.12
+
+
+async def test_in_the_air_the_rollers_move_nothing(rig: Rig) -> None:
+    rig.world.vehicle.contact = "air"
+    rig.world.vehicle.array_index = None
+    p0 = rig.world.vehicle.position_e.copy()
+    await rig.client.enable()
+    await drive_for(rig.client, 0.6, 0.15, 0.2)
+    tel = rig.client.telemetry
+    assert tel is not None and tel.airborne and tel.roller_speed_m_s > 0.1
+    assert np.array_equal(rig.world.vehicle.position_e, p0)
+
+
+async def test_emergency_stop_latches_until_enable(rig: Rig) -> None:
+    await rig.client.enable()
+    await rig.client.command(0.1, 0.0)
+    await rig.client.emergency_stop()
+    with pytest.raises(RollingBaseRefused) as info:
+        await rig.client.command(0.1, 0.0)
+    assert info.value.result is Result.ESTOP_LATCHED
+    tel = await rig.client.wait_telemetry(1.0)
+    assert tel.state == "estop" and tel.roller_speed_m_s == 0.0
+    await rig.client.enable()
+    assert await rig.client.command(0.1, 0.0) is Result.OK
+
+
+async def test_drive_before_enable_is_refused(rig: Rig) -> None:
+    with pytest.raises(RollingBaseRefused) as info:
+        await rig.client.command(0.1, 0.0)
+    assert info.value.result is Result.NOT_ENABLED
+
+
+async def test_garbage_and_corruption_are_survived_and_counted(rig: Rig) -> None:
+    await rig.client.enable()
+    rig.emu.faults.update({"garbage_next": 20, "corrupt_next": 5})
+    ok = 0
+    for _ in range(30):
+        try:
+            await rig.client.command(0.05, 0.0)
+            ok += 1
+        except RollingBaseTimeout:
+            pass  # a corrupted ACK is dropped by the CRC check
+        await asyncio.sleep(0.01)
+    assert ok >= 20
+    assert rig.client.bad_frames > 0
+    assert rig.events("bad_frame")
+
+
+async def test_silent_board_times_out_and_is_reported(rig: Rig) -> None:
+    rig.emu.faults.update({"silent": True})
+    with pytest.raises(RollingBaseTimeout):
+        await rig.client.ping()
+    await asyncio.sleep(0.6)
+    assert rig.events("telemetry_silent")
+    rig.emu.faults.update({"silent": False})
+    await rig.client.ping()
+    await asyncio.sleep(0.6)
+    assert rig.events("telemetry_resumed")
+
+
+async def test_unplug_fails_pending_and_replug_reconnects(rig: Rig) -> None:
+    await rig.client.enable()
+    rig.emu.faults.update({"delay_s": 0.05})
+    pending = asyncio.ensure_future(rig.client.command(0.05, 0.0))
+    await asyncio.sleep(0.01)
+    rig.port.unplug()
+    with pytest.raises(LinkError):
+        await pending
+    assert not rig.client.connected
+    rig.emu.faults.update({"delay_s": 0.0})
+    await asyncio.sleep(0.1)
+    rig.port.replug()
+    await rig.client.wait_connected(3.0)
+    assert rig.events("disconnected") and rig.events("ready")
+    await rig.client.enable()
+    assert await rig.client.command(0.05, 0.0) is Result.OK
+
+
+async def test_unknown_message_type_gets_an_error_reply(rig: Rig) -> None:
+    # talk to the board directly through the client's link, as a buggy host would
+    import binascii
+    import struct
+
+    inner = bytes((0, 77, 0x42))
+    frame = b"\xa5\x5a" + inner + struct.pack("<H", binascii.crc_hqx(inner, 0xFFFF))
+    buf = FrameBuffer()
+    replies: list[Frame] = []
+    got = asyncio.Event()
+    original = rig.client.link._on_data
+
+    def tap(data: bytes) -> None:
+        for f in buf.feed(data):
+            if f.seq == 77:
+                replies.append(f)
+                got.set()
+        original(data)
+
+    rig.client.link._on_data = tap
+    rig.client.link.write(frame)
+    async with asyncio.timeout(1.0):
+        await got.wait()
+    body = replies[0].body
+    assert getattr(body, "result", None) is Result.UNKNOWN_TYPE
+    assert Frame.from_bytes(Frame(1, Ping()).to_bytes()).body == Ping()
+
+
+def test_tricycle_kinematics_follow_eq_1_to_3(paper_scenario: Scenario) -> None:
+    world = World(paper_scenario)
+    land_on_array(world, 0, 0.5)
+    emu = RollingBaseEmulator(world, model=RollingBaseModel(accel_m_s2=1e9, steering_slew_deg_s=1e9))
+    emu.state = emu.state.ENABLED
+    emu.speed_cmd_m_s, emu.steering_cmd_rad = 0.1, math.radians(10)
+    dt, n = 0.001, 1000
+    for _ in range(n):
+        emu.step(world, dt)
+    g = math.radians(10)
+    psi = world.vehicle.rpy_rad[2]
+    # Eq. 1: ψ̇ = v/ℓ·tan γ
+    assert psi == pytest.approx(0.1 / 0.22 * math.tan(g) * 1.0, rel=1e-3)
+    # Eq. 2–3 integrated in closed form for constant γ: a circular arc
+    rate = 0.1 / 0.22 * math.tan(g)
+    x = 0.5 + math.cos(g) * 0.1 / rate * math.sin(psi)
+    y = math.cos(g) * 0.1 / rate * (1 - math.cos(psi))
+    p = world.arrays[0].to_p(world.vehicle.position_e)
+    assert p[0] == pytest.approx(x, abs=1e-4) and p[1] == pytest.approx(y, abs=1e-4)
