@@ -115,7 +115,7 @@ async def test_speed_and_steering_are_clamped_to_the_servo_limits(rig: Rig) -> N
     assert tel is not None
     assert tel.speed_cmd_m_s == pytest.approx(V_MAX, abs=1e-3)
     assert tel.steering_rad == pytest.approx(math.radians(30), abs=1e-3)
-    assert V_MAX == pytest.approx(0.178, abs=1e-3)
+    assert abs(V_MAX - 0.178) < 1e-3
 
 
 async def test_steering_slews_rather_than_jumps(rig: Rig) -> None:
@@ -280,7 +280,8 @@ async def test_unknown_message_type_gets_an_error_reply(rig: Rig) -> None:
 def test_tricycle_kinematics_follow_eq_1_to_3(paper_scenario: Scenario) -> None:
     world = World(paper_scenario)
     land_on_array(world, 0, 0.5)
-    emu = RollingBaseEmulator(world, model=RollingBaseModel(accel_m_s2=1e9, steering_slew_deg_s=1e9))
+    ideal = RollingBaseModel(accel_m_s2=1e9, steering_slew_deg_s=1e9)
+    emu = RollingBaseEmulator(world, model=ideal)
     emu.state = emu.state.ENABLED
     emu.speed_cmd_m_s, emu.steering_cmd_rad = 0.1, math.radians(10)
     dt, n = 0.001, 1000
