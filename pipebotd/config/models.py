@@ -75,8 +75,10 @@ class MicroServoBus(Section):
 class RollingBase(Section):
     port: SerialPort
     command_period_s: Positive = 0.05
-    firmware_timeout_s: Positive = 0.3
-    """The board stops the rollers when no command arrives for this long."""
+    firmware_timeout_s: Annotated[float, Field(ge=0.05, le=2.0)] = 0.3
+    """The board stops the rollers when no command arrives for this long (sent in ENABLE)."""
+    telemetry_silence_s: Positive = 0.5
+    """No telemetry for this long is reported as an error event."""
 
 
 class TotalStation(Section):
@@ -87,6 +89,16 @@ class TotalStation(Section):
     """Prism position in the body frame {B} (m), compensated with the attitude."""
     station_e: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.0]
     """Offset added to the instrument's E/N/H to obtain {E} (the instrument's origin in {E})."""
+    edm_mode: Annotated[int, Field(ge=0, le=14)] = 9
+    """TMC_SetEdmMode for tracking: 9 EDM_CONT_FAST (7 EDM_CONT_DYNAMIC also tracks)."""
+    wait_ms: Annotated[int, Field(ge=0, le=60000)] = 100
+    """TMC_GetCoordinate's wait time for the distance."""
+    motor_timeout_s: Positive = 10.0
+    """Timeout for motorised RPCs (AUT_FineAdjust, BAP_SearchTarget, AUT_LockIn)."""
+    reacquire_interval_s: Positive = 1.0
+    """At most one re-acquisition of a lost prism (fine-adjust + lock-in) per this interval."""
+    max_silent_requests: Annotated[int, Field(ge=1, le=100)] = 3
+    """Consecutive unanswered polls before the session starts over."""
 
 
 class Autopilot(Section):

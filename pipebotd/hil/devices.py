@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from drivers.common.emulator import ByteEmulator
+from drivers.leica.emulator import StationModel, TotalStationEmulator
+from drivers.rolling_base.emulator import RollingBaseEmulator
 from pipebotd.hil.world import World
 
 
@@ -50,4 +52,12 @@ class HilOptions:
 
 def build_devices(world: World, options: HilOptions, rng: random.Random) -> list[Device]:
     devices: list[Device] = []
+    base = RollingBaseEmulator(world, random.Random(rng.random()))
+    world.add(base)  # the launcher's physics steps the rollers (Eq. 1–3)
+    devices.append(PtyDevice("rolling-base", base))
+    s = world.scenario.total_station_e
+    station = TotalStationEmulator(
+        world, random.Random(rng.random()), StationModel(station_e=(s[0], s[1], s[2]))
+    )
+    devices.append(PtyDevice("total-station", station))
     return devices
