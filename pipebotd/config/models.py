@@ -85,7 +85,9 @@ class TotalStation(Section):
     port: SerialPort
     poll_hz: Annotated[float, Field(gt=0, le=50)] = 10.0
     use_crc: bool = False
-    prism_lever_arm_b_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.12]
+    prism_lever_arm_b_m: Annotated[list[float], Field(min_length=3, max_length=3)] = [
+        0.0, 0.0, 0.12
+    ]
     """Prism position in the body frame {B} (m), compensated with the attitude."""
     station_e: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.0]
     """Offset added to the instrument's E/N/H to obtain {E} (the instrument's origin in {E})."""
