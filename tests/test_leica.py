@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.common.sink import DeviceEvent
+from drivers.common.sink import DeviceEvent, RawFrame
 from drivers.leica.client import TotalStationClient, TotalStationFix, fix_quality
 from drivers.leica.emulator import StationModel, TotalStationEmulator
 from pipebotd.config.scenario import Scenario
@@ -107,6 +107,10 @@ async def test_tracking_fixes_are_good_and_in_the_site_frame(rig: Rig) -> None:
     assert fixes[-1].instrument_time_ms > fixes[0].instrument_time_ms
     assert fixes[-1].t_rx_mono_ns > fixes[0].t_rx_mono_ns
     assert rig.events("locked") and rig.client.info is not None
+    raw = [m for t, m in rig.published if t == "total-station/raw" and isinstance(m, RawFrame)]
+    n_tx = len([m for m in raw if m.direction == "tx"])
+    # every request plus one buffer-clearing LF per session; one may still be in flight
+    assert 0 <= n_tx - (rig.emu.requests + rig.client.sessions) <= 1
     assert rig.client.info.name == "MS50"
 
 

@@ -104,6 +104,12 @@ async def test_drive_moves_the_vehicle_along_the_array(rig: Rig) -> None:
     # 0.4 m/s² ramp then 0.15 m/s: about 0.15 m in 1.2 s
     assert 0.1 < x1 - x0 < 0.2
     assert abs(rig.world.arrays[0].to_p(rig.world.vehicle.position_e)[1]) < 1e-6
+    # the recording holds every command sent and every answer received
+    raw = [m for t, m in rig.published if t == "rolling-base/raw" and isinstance(m, RawFrame)]
+    assert len([m for m in raw if m.direction == "tx"]) == rig.emu.commands_received
+    acks = [m for m in raw if m.direction == "rx" and m.note in ("ACK", "PONG")]
+    assert len(acks) == rig.emu.commands_received
+    assert len([m for m in raw if m.note == "TELEMETRY"]) == rig.client.telemetry_received
 
 
 async def test_speed_and_steering_are_clamped_to_the_servo_limits(rig: Rig) -> None:

@@ -233,6 +233,7 @@ class TotalStationClient:
 
     async def _setup(self) -> None:
         self.link.write(b"\n")  # clear the instrument's input buffer
+        self._publish(f"{self.name}/raw", RawFrame.of(self.name, "tx", b"\n", "clear"))
         await self._ok(Rpc.COM_NullProc, retries=2)
         name = (await self._ok(Rpc.CSV_GetInstrumentName)).string(0)
         serial = (await self._ok(Rpc.CSV_GetInstrumentNo)).integer(0)
