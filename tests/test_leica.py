@@ -262,3 +262,44 @@ async def test_geocompy_reads_coordinates(
     got = np.array([coord.e, coord.n, coord.h])
     assert np.linalg.norm(got - expected) < 0.003
     assert (response.count(",") == 11) is checksum  # the CRC field is there only with CRC
+
+
+async def test_client_over_a_socket_relay(paper_scenario: Scenario) -> None:
+    """A total station relayed from the ground station: ``socket://host:port``."""
+    world = World(paper_scenario)
+    emu = make_emulator(world)
+    connected = asyncio.Event()
+
+    async def relay(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        emu.attach(writer.write)
+        connected.set()
+        try:
+            while data := await reader.read(4096):
+                emu.feed(data)
+        finally:
+            emu.attach(None)
+            writer.close()
+
+    server = await asyncio.start_server(relay, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    fixes: list[TotalStationFix] = []
+    s = world.scenario.total_station_e
+    client = TotalStationClient(
+        f"socket://127.0.0.1:{port}", 115200,
+        lambda t, m: fixes.append(m) if isinstance(m, TotalStationFix) else None,
+        poll_hz=20.0, use_crc=True, station_e=(s[0], s[1], s[2]), prism_lever_arm_b_m=ARM,
+    )
+    client.set_attitude(0.0, 0.0, 0.0)
+    async with server, asyncio.TaskGroup() as tg:
+        tasks = [tg.create_task(emu.run()), tg.create_task(client.run())]
+        try:
+            await client.wait_tracking(5.0)
+            async with asyncio.timeout(3):
+                while len(fixes) < 5:  # noqa: ASYNC110 - polling the recording
+                    await asyncio.sleep(0.02)
+        finally:
+            for t in tasks:
+                t.cancel()
+            emu.cancel_pending()
+    assert connected.is_set() and fixes[-1].quality == "good"
+    assert np.linalg.norm(np.array(fixes[-1].position_e) - world.vehicle.position_e) < 0.003

@@ -114,3 +114,14 @@ async def test_protocol_errors(bench: Bench) -> None:
     bench.out.clear()
     bench.emu.feed(b"\n\r\nnoise\r\n")  # geocompy's buffer clear and line noise: no answer
     assert bench.out == b""
+
+
+async def test_emulator_survives_ten_thousand_random_lines(bench: Bench) -> None:
+    import random
+
+    rnd = random.Random(7)
+    alphabet = b"%R1Q,0123456789:.-\"\r\n abc"
+    for _ in range(10_000):
+        bench.emu.feed(bytes(rnd.choice(alphabet) for _ in range(rnd.randint(1, 40))))
+    bench.emu.feed(b"\r\n")
+    assert bench.call(Rpc.COM_NullProc).rc == 0

@@ -26,6 +26,9 @@ from drivers.rolling_base.codec import (
     TelemetryFlag,
     crc16_ccitt_false,
 )
+from drivers.rolling_base.emulator import RollingBaseEmulator
+from pipebotd.config.scenario import Scenario
+from pipebotd.hil.world import World
 
 u8 = st.integers(0, 255)
 u16 = st.integers(0, 0xFFFF)
@@ -161,3 +164,21 @@ def test_drive_of_rejects_non_finite(speed: float, steer: float) -> None:
         assert speed != speed or abs(speed) == float("inf")
     else:
         assert -32767 <= d.speed_mm_s <= 32767
+
+
+async def test_board_emulator_survives_garbage(paper_scenario: Scenario) -> None:
+    emu = RollingBaseEmulator(World(paper_scenario))
+    out = bytearray()
+    emu.attach(out.extend)
+    rnd = random.Random(11)
+    good = [Frame(5, Enable(300)).to_bytes(), Frame(6, Drive(50, 0)).to_bytes()]
+    for i in range(10_000):
+        if i % 3 == 0:
+            m = bytearray(rnd.choice(good))
+            m[rnd.randrange(len(m))] ^= 1 << rnd.randrange(8)
+            emu.feed(bytes(m))
+        else:
+            emu.feed(bytes(rnd.randrange(256) for _ in range(rnd.randint(0, 30))))
+    emu.feed(b"\x00" * 40 + Frame(9, Ping()).to_bytes())
+    answers = FrameBuffer().feed(bytes(out))
+    assert answers and answers[-1].seq == 9 and isinstance(answers[-1].body, Pong)
