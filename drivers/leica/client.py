@@ -208,8 +208,10 @@ class TotalStationClient:
 
     async def get_coordinate(self) -> TotalStationFix:
         """Poll TMC_GetCoordinate once, publish and return the fix."""
+        # the instrument may hold the reply up to wait_ms while the distance completes
+        timeout_s = self.request_timeout_s + self.wait_ms / 1000.0
         reply, t_rx = await self._request(
-            Rpc.TMC_GetCoordinate, (str(self.wait_ms), "1"), None, 0
+            Rpc.TMC_GetCoordinate, (str(self.wait_ms), "1"), timeout_s, 0
         )
         return self._fix(reply, t_rx)
 
