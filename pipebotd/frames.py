@@ -130,16 +130,12 @@ def transform_0_e(position_e: VecLike, rpy_rad: VecLike, arm_base_b: VecLike) ->
     return transform_0_b(arm_base_b) @ transform_b_e(position_e, rpy_rad)
 
 
-def point_e_to_0(
-    p_e: VecLike, position_e: VecLike, rpy_rad: VecLike, arm_base_b: VecLike
-) -> Vec:
+def point_e_to_0(p_e: VecLike, position_e: VecLike, rpy_rad: VecLike, arm_base_b: VecLike) -> Vec:
     """An inspection point E_P^IP in the arm frame {0} (Eq. 12)."""
     return apply(transform_0_e(position_e, rpy_rad, arm_base_b), p_e)
 
 
-def point_0_to_e(
-    p_0: VecLike, position_e: VecLike, rpy_rad: VecLike, arm_base_b: VecLike
-) -> Vec:
+def point_0_to_e(p_0: VecLike, position_e: VecLike, rpy_rad: VecLike, arm_base_b: VecLike) -> Vec:
     """A point of the arm's frame (e.g. the TCP at a defect) back in {E}."""
     e_t_0 = transform_e_b(position_e, rpy_rad) @ transform_b_0(arm_base_b)
     return apply(e_t_0, p_0)
@@ -234,8 +230,7 @@ def matrix_flu_to_frd() -> Mat:
 # --- total-station fix → body ------------------------------------------------------------
 
 
-def body_position_from_prism(prism_e: VecLike, rpy_rad: VecLike, prism_lever_arm_b: VecLike
-                             ) -> Vec:
+def body_position_from_prism(prism_e: VecLike, rpy_rad: VecLike, prism_lever_arm_b: VecLike) -> Vec:
     """E_r_B from the prism's fix: the prism sits at ``prism_lever_arm_b`` in {B}."""
     out: Vec = vec3(prism_e) - rotation_e_b(rpy_rad) @ vec3(prism_lever_arm_b)
     return out

@@ -30,8 +30,9 @@ def _address(raw: str) -> str | bytes:
     return raw
 
 
-def watchdog_interval_s(environ: Mapping[str, str] | None = None, pid: int | None = None
-                        ) -> float | None:
+def watchdog_interval_s(
+    environ: Mapping[str, str] | None = None, pid: int | None = None
+) -> float | None:
     """systemd's watchdog interval for this process (seconds), or None if there is none."""
     env = os.environ if environ is None else environ
     usec = env.get("WATCHDOG_USEC")

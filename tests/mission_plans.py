@@ -22,17 +22,29 @@ def inspection_plan(n_points: int = 2, cruise_z: float = 4.0) -> Plan:
         segments += [
             Segment(kind=K.FLY, waypoints_e=[here, above_landing]),
             Segment(kind=K.LAND, waypoints_e=[above_landing, landing], array=array),
-            Segment(kind=K.ROLL, waypoints_e=[landing, inspection], array=array,
-                    waypoints_p=[(0.0, 0.0, 0.0), (1.2, 0.0, 0.0)], inspection_point=point),
-            Segment(kind=K.INSPECT, waypoints_e=[inspection], array=array,
-                    inspection_point=point),
-            Segment(kind=K.TAKEOFF, waypoints_e=[inspection, (*inspection[:2], cruise_z)],
-                    array=array),
+            Segment(
+                kind=K.ROLL,
+                waypoints_e=[landing, inspection],
+                array=array,
+                waypoints_p=[(0.0, 0.0, 0.0), (1.2, 0.0, 0.0)],
+                inspection_point=point,
+            ),
+            Segment(kind=K.INSPECT, waypoints_e=[inspection], array=array, inspection_point=point),
+            Segment(
+                kind=K.TAKEOFF, waypoints_e=[inspection, (*inspection[:2], cruise_z)], array=array
+            ),
         ]
         here = (*inspection[:2], cruise_z)
     segments += [
         Segment(kind=K.FLY, waypoints_e=[here, above_home]),
         Segment(kind=K.LAND, waypoints_e=[above_home, home]),
     ]
-    return Plan(scenario="test-site", mode="exact", segments=segments, cost=0.0,
-                distance_flown_m=0.0, distance_rolled_m=1.2 * n_points, energy_j=0.0)
+    return Plan(
+        scenario="test-site",
+        mode="exact",
+        segments=segments,
+        cost=0.0,
+        distance_flown_m=0.0,
+        distance_rolled_m=1.2 * n_points,
+        energy_j=0.0,
+    )

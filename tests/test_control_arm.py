@@ -63,16 +63,20 @@ def test_config_gives_the_table4_arm_length() -> None:
 def test_joint_conventions() -> None:
     s = KIN.shoulder_0(0.1)
     # Hanging straight down.
-    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, 0.0), s + np.array([0.0, 0.0, -0.5]),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        KIN.fk(0.1, 0.0, 0.0, 0.0), s + np.array([0.0, 0.0, -0.5]), atol=1e-12
+    )
     # Shoulder pitch 90°: the arm points forward along X0.
-    np.testing.assert_allclose(KIN.fk(0.1, math.pi / 2, 0.0, 0.0), s + np.array([0.5, 0.0, 0.0]),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        KIN.fk(0.1, math.pi / 2, 0.0, 0.0), s + np.array([0.5, 0.0, 0.0]), atol=1e-12
+    )
     # Elbow 90°: forearm forward; then yaw 90° turns it to +Y0.
-    np.testing.assert_allclose(KIN.fk(0.1, 0.0, 0.0, math.pi / 2), s + np.array([0.3, 0.0, -0.2]),
-                               atol=1e-12)
-    np.testing.assert_allclose(KIN.fk(0.1, 0.0, math.pi / 2, math.pi / 2),
-                               s + np.array([0.0, 0.3, -0.2]), atol=1e-12)
+    np.testing.assert_allclose(
+        KIN.fk(0.1, 0.0, 0.0, math.pi / 2), s + np.array([0.3, 0.0, -0.2]), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        KIN.fk(0.1, 0.0, math.pi / 2, math.pi / 2), s + np.array([0.0, 0.3, -0.2]), atol=1e-12
+    )
     # The guide moves the shoulder along Y0.
     np.testing.assert_allclose(KIN.shoulder_0(0.2) - KIN.shoulder_0(0.0), [0.0, 0.2, 0.0])
 
@@ -103,8 +107,9 @@ def test_ik_seeded_with_the_configuration_returns_it(q: ArmJoints) -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(*(st.floats(-0.7, 0.7, allow_nan=False),) * 3), within("linear_guide"))
-def test_ik_either_solves_or_raises_a_typed_error(target: tuple[float, float, float],
-                                                  d0: float) -> None:
+def test_ik_either_solves_or_raises_a_typed_error(
+    target: tuple[float, float, float], d0: float
+) -> None:
     try:
         q1, q2, q3 = KIN.ik(target, d0)
     except UnreachableError:
@@ -131,8 +136,9 @@ def test_unreachable_and_limit_errors_are_never_silent_clamps() -> None:
     with pytest.raises(JointLimitError) as e:
         KIN.ik([0.3, 0.0, -0.3], 0.4)
     assert e.value.joint == "linear_guide"
-    narrow = ArmKinematics(ArmGeometry(limits={**default_limits(),
-                                               "shoulder_pitch": JointLimit(-0.1, 0.1)}))
+    narrow = ArmKinematics(
+        ArmGeometry(limits={**default_limits(), "shoulder_pitch": JointLimit(-0.1, 0.1)})
+    )
     with pytest.raises(JointLimitError) as e:
         narrow.ik(narrow.fk(0.0, 1.0, 0.0, 0.2), 0.0)
     assert e.value.joint == "shoulder_pitch"
@@ -159,8 +165,9 @@ def test_wrist_points_the_tool_where_asked(q: ArmJoints, d: tuple[float, float, 
     v = np.asarray(d)
     assume(np.linalg.norm(v) > 0.1)
     q4, q5 = KIN.wrist_for_tool_direction(q.shoulder_pitch, q.shoulder_yaw, q.elbow, v)
-    got = KIN.tool_direction_0(ArmJoints(q.linear_guide, q.shoulder_pitch, q.shoulder_yaw,
-                                         q.elbow, q4, q5))
+    got = KIN.tool_direction_0(
+        ArmJoints(q.linear_guide, q.shoulder_pitch, q.shoulder_yaw, q.elbow, q4, q5)
+    )
     np.testing.assert_allclose(got, v / np.linalg.norm(v), atol=1e-9)
 
 
@@ -176,8 +183,9 @@ def test_eq10_with_the_paper_pipes() -> None:
 
 
 @pytest.mark.parametrize("y_b", [-0.19, -0.15, -0.08, 0.0, 0.03, 0.1])
-def test_eq10_puts_the_shoulder_over_the_gap_of_the_paper_array(paper_scenario: Scenario,
-                                                                y_b: float) -> None:
+def test_eq10_puts_the_shoulder_over_the_gap_of_the_paper_array(
+    paper_scenario: Scenario, y_b: float
+) -> None:
     """Against the array geometry: pipe axes at pitch D + S; gap k between pipes k, k+1."""
     geo = site_geometry(paper_scenario)[0]
     spec = geo.spec
@@ -238,8 +246,9 @@ def test_default_contour_is_reachable_within_limits_all_along() -> None:
         KIN.check_limits(q)
         np.testing.assert_allclose(KIN.fk_joints(q), p, atol=1e-9)
         # Continuous branch: no jump between 20 ms samples.
-        assert max(abs(a - b) for (_, a), (_, b) in zip(q.items(), prev.items(),
-                                                        strict=True)) < 0.1, t
+        assert (
+            max(abs(a - b) for (_, a), (_, b) in zip(q.items(), prev.items(), strict=True)) < 0.1
+        ), t
         prev = q
 
 
@@ -275,18 +284,21 @@ def test_deploy_sequence_lifts_before_the_guide_moves_and_goes_down_in_the_gap()
     # so the upper arm (always in the shoulder's X0Z0 plane) is in the gap's plane.
     for i in range(801):
         q = path.at(path.duration_s * i / 800)
-        low = min(float(KIN.elbow_0(q.linear_guide, q.shoulder_pitch)[2]),
-                  float(KIN.fk_joints(q)[2]))
+        low = min(
+            float(KIN.elbow_0(q.linear_guide, q.shoulder_pitch)[2]), float(KIN.fk_joints(q)[2])
+        )
         if low < clear_z:
             assert q.linear_guide == pytest.approx(d0)
-    np.testing.assert_allclose(KIN.fk_joints(path.at(path.duration_s)),
-                               KIN.fk_joints(op), atol=1e-12)
+    np.testing.assert_allclose(
+        KIN.fk_joints(path.at(path.duration_s)), KIN.fk_joints(op), atol=1e-12
+    )
 
 
 def test_a_sequence_moving_the_guide_with_the_arm_down_is_rejected() -> None:
     down = ArmJoints()
-    bad = JointPath([Keyframe("down", down, 0.0),
-                     Keyframe("slide", ArmJoints(linear_guide=0.15), 2.0)])
+    bad = JointPath(
+        [Keyframe("down", down, 0.0), Keyframe("slide", ArmJoints(linear_guide=0.15), 2.0)]
+    )
     with pytest.raises(ValueError, match="guide moving"):
         check_guide_moves_lifted(KIN, bad, CFG.contour_z0_m + 0.12)
 
@@ -296,11 +308,18 @@ def test_retrieve_runs_the_deploy_backwards() -> None:
     d0 = 0.15
     frames = deploy_sequence(poses, d0, _operation(d0))
     end_of_contour = KIN.ik_joints(
-        PipeContour.from_config(CFG, gap_y0=float(KIN.shoulder_0(d0)[1])).position(8.0), d0,
-        _operation(d0))
+        PipeContour.from_config(CFG, gap_y0=float(KIN.shoulder_0(d0)[1])).position(8.0),
+        d0,
+        _operation(d0),
+    )
     back = retrieve_sequence(frames, start=end_of_contour)
-    assert [k.name for k in back] == ["start", "back-rotate", "back-position", "back-lift",
-                                      "back-rest"]
+    assert [k.name for k in back] == [
+        "start",
+        "back-rotate",
+        "back-position",
+        "back-lift",
+        "back-rest",
+    ]
     assert back[-1].joints == frames[0].joints
     assert [k.duration_s for k in back[1:]] == [k.duration_s for k in reversed(frames[1:])]
     check_guide_moves_lifted(KIN, JointPath(back), CFG.contour_z0_m + 0.12)
@@ -342,8 +361,9 @@ def test_the_arm_goes_down_through_the_gap_clear_of_both_pipes() -> None:
     pipes = [(gy + 0.15, CFG.contour_z0_m, 0.1), (gy - 0.15, CFG.contour_z0_m, 0.1)]
     frames = deploy_sequence(DeployPoses.from_config(CFG), d0, _operation(d0))
     path = JointPath(frames[:4])  # rest → lift → position → rotate down through the gap
-    worst = min(pipe_clearance_m(KIN, path.at(path.duration_s * i / 400), pipes)
-                for i in range(401))
+    worst = min(
+        pipe_clearance_m(KIN, path.at(path.duration_s * i / 400), pipes) for i in range(401)
+    )
     assert worst == pytest.approx(0.05, abs=1e-9)  # S/2 each side of the links' axis
     # Had the guide not moved to the gap, rotating down would cut into the pipe.
     wrong = ArmJoints(linear_guide=0.0)

@@ -32,12 +32,17 @@ GAMMA_MAX = math.radians(30.0)
 
 
 def model_at(pose: BasePose) -> TricycleModel:
-    return TricycleModel(pose, v_max_m_s=ROBOT.v_max_m_s, gamma_max_rad=GAMMA_MAX,
-                         wheelbase_m=ROBOT.roller_separation_m)
+    return TricycleModel(
+        pose,
+        v_max_m_s=ROBOT.v_max_m_s,
+        gamma_max_rad=GAMMA_MAX,
+        wheelbase_m=ROBOT.roller_separation_m,
+    )
 
 
-def simulate(follower: WaypointFollower, model: TricycleModel, seconds: float,
-             substeps: int = 5) -> list[tuple[float, BaseCommand, BasePose, float]]:
+def simulate(
+    follower: WaypointFollower, model: TricycleModel, seconds: float, substeps: int = 5
+) -> list[tuple[float, BaseCommand, BasePose, float]]:
     """Run the follower at 20 Hz on the model integrated at 100 Hz."""
     log = []
     t = 0.0
@@ -83,7 +88,8 @@ def test_tricycle_step_integrates_the_rates() -> None:
     for _ in range(1000):
         pose = tricycle_step(pose, v, gamma, 0.22, 0.01)
     assert pose.psi_rad == pytest.approx(
-        ((10.0 * v / 0.22 * math.tan(gamma)) + math.pi) % (2 * math.pi) - math.pi, abs=1e-9)
+        ((10.0 * v / 0.22 * math.tan(gamma)) + math.pi) % (2 * math.pi) - math.pi, abs=1e-9
+    )
     radius = 0.22 * math.cos(gamma) / math.tan(gamma)
     assert math.hypot(pose.x_m, pose.y_m - radius) == pytest.approx(radius, rel=1e-4)
 
@@ -221,8 +227,9 @@ def test_follows_intermediate_waypoints_then_stops_at_the_last() -> None:
         ({"at_array_end": True}, BasePose(0.5, 0.0, 0.0), StopReason.END_OF_ARRAY),
     ],
 )
-def test_stops_at_once_and_stays_stopped(kwargs: dict[str, float], pose: BasePose | None,
-                                         reason: StopReason) -> None:
+def test_stops_at_once_and_stays_stopped(
+    kwargs: dict[str, float], pose: BasePose | None, reason: StopReason
+) -> None:
     f = WaypointFollower(GAINS)
     f.set_path([Waypoint(1.5, 0.0)])
     assert f.step(BasePose(0.4, 0.0, 0.0), DT).v_ref_m_s > 0
@@ -269,8 +276,11 @@ def test_pose_from_a_total_station_fix_and_the_autopilot_yaw() -> None:
     yaw_array = math.radians(45)
     along = [math.cos(yaw_array), math.sin(yaw_array), 0.0]
     left = [-math.sin(yaw_array), math.cos(yaw_array), 0.0]
-    body_e = [5.0 + 1.0 * along[0] + 0.05 * left[0], 3.0 + 1.0 * along[1] + 0.05 * left[1],
-              1.5 + 0.25]
+    body_e = [
+        5.0 + 1.0 * along[0] + 0.05 * left[0],
+        3.0 + 1.0 * along[1] + 0.05 * left[1],
+        1.5 + 0.25,
+    ]
     rpy = [0.0, 0.0, yaw_array + math.radians(10)]
     prism_e = [body_e[0], body_e[1], body_e[2] + 0.12]
     got_body = body_position_from_prism(prism_e, rpy, [0.0, 0.0, 0.12])

@@ -51,8 +51,13 @@ def servos_at(q: ArmJoints, **changes: object) -> ArmServos:
 # --- servo model --------------------------------------------------------------------------
 
 
-@given(st.floats(-3, 3), st.floats(-3, 3), st.floats(0.01, 3.0), st.floats(0.05, 0.49),
-       st.floats(-2, 2))
+@given(
+    st.floats(-3, 3),
+    st.floats(-3, 3),
+    st.floats(0.01, 3.0),
+    st.floats(0.05, 0.49),
+    st.floats(-2, 2),
+)
 def test_trapezoid_reaches_the_goal_at_rest_at_the_end_of_the_playtime(
     start: float, goal: float, playtime: float, ratio: float, v0: float
 ) -> None:
@@ -134,8 +139,9 @@ def test_playtime_rule() -> None:
 def test_goals_are_ik_of_the_reference_one_playtime_ahead(timing: GoalTiming) -> None:
     c = contour()
     q0 = KIN.ik_joints(c.position(0.0), D0)
-    gen = TrajectoryGenerator.cartesian(KIN, c, D0, seed=q0, timing=timing,
-                                        max_speeds=max_speeds_from_config(CFG))
+    gen = TrajectoryGenerator.cartesian(
+        KIN, c, D0, seed=q0, timing=timing, max_speeds=max_speeds_from_config(CFG)
+    )
     pt = playtime_for(timing, 0.02)
     goals = gen.goals
     assert len(goals) == 401 and goals[-1].final
@@ -158,8 +164,7 @@ def test_midpoint_rule_puts_the_next_goal_at_the_profile_midpoint() -> None:
     from pipebotd.control.deploy import Keyframe
 
     speed = 1.0  # rad/s on every joint
-    frames = [Keyframe("a", ArmJoints(), 0.0),
-              Keyframe("b", ArmJoints(shoulder_pitch=2.0), 2.0)]
+    frames = [Keyframe("a", ArmJoints(), 0.0), Keyframe("b", ArmJoints(shoulder_pitch=2.0), 2.0)]
     path = JointPath(frames)
 
     class Ramp:
@@ -168,8 +173,9 @@ def test_midpoint_rule_puts_the_next_goal_at_the_profile_midpoint() -> None:
         def at(self, t: float) -> ArmJoints:
             return ArmJoints(shoulder_pitch=speed * min(max(t, 0.0), 2.0))
 
-    gen = TrajectoryGenerator.joint_space(KIN, Ramp(), timing=GoalTiming.MIDPOINT,
-                                          playtime_quantum_s=0.0)
+    gen = TrajectoryGenerator.joint_space(
+        KIN, Ramp(), timing=GoalTiming.MIDPOINT, playtime_quantum_s=0.0
+    )
     s = PositionServo(ServoParams(resolution=0.0, time_constant_s=0.0))
     speeds_at_commands = []
     for _ in range(60):
@@ -193,8 +199,9 @@ def test_impossible_trajectories_fail_before_the_arm_moves() -> None:
     quick = CircleTrajectory(centre_0=(0.25, 0.0, -0.2), radius_m=0.2, period_s=0.3)
     q0 = KIN.ik_joints(quick.position(0.0), 0.0)
     with pytest.raises(JointLimitError) as e2:
-        TrajectoryGenerator.cartesian(KIN, quick, 0.0, seed=q0,
-                                      max_speeds=max_speeds_from_config(CFG))
+        TrajectoryGenerator.cartesian(
+            KIN, quick, 0.0, seed=q0, max_speeds=max_speeds_from_config(CFG)
+        )
     assert e2.value.what == "speed"
 
 
@@ -292,16 +299,18 @@ def test_arm_motion_sends_goals_then_finishes_or_holds_once_on_a_trip() -> None:
     q0 = KIN.ik_joints(c.position(0.0), D0)
     gen = TrajectoryGenerator.cartesian(KIN, c, D0, seed=q0)
     expected = gen.goals
-    motion = ArmMotion(TrajectoryGenerator(KIN, expected[:3], 0.02, gen.timing),
-                       CollisionDetector(KIN, 0.03, 1))
+    motion = ArmMotion(
+        TrajectoryGenerator(KIN, expected[:3], 0.02, gen.timing), CollisionDetector(KIN, 0.03, 1)
+    )
     for g in expected[:3]:
         step = motion.step(ArmJoints.from_mapping(g.goals.as_dict()))
         assert step.goals == g.goals and step.playtime_s == g.playtime_s and not step.done
     step = motion.step(q0)
     assert step.state is MotionState.DONE and step.goals is None
 
-    motion = ArmMotion(TrajectoryGenerator(KIN, expected, 0.02, gen.timing),
-                       CollisionDetector(KIN, 0.03, 1))
+    motion = ArmMotion(
+        TrajectoryGenerator(KIN, expected, 0.02, gen.timing), CollisionDetector(KIN, 0.03, 1)
+    )
     assert motion.step(q0).goals is not None
     stuck = replace(q0, elbow=q0.elbow + 0.3)  # 9 cm off at the TCP
     step = motion.step(stuck, {"elbow": False})

@@ -20,8 +20,9 @@ point = st.tuples(coord, coord, coord)
 
 
 @given(angle, half_pitch, angle)
-def test_rotation_e_b_is_a_rotation_and_its_angles_round_trip(roll: float, pitch: float,
-                                                               yaw: float) -> None:
+def test_rotation_e_b_is_a_rotation_and_its_angles_round_trip(
+    roll: float, pitch: float, yaw: float
+) -> None:
     r = fr.rotation_e_b([roll, pitch, yaw])
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(r) == pytest.approx(1.0)
@@ -39,8 +40,13 @@ def test_yaw_is_counter_clockwise_from_east() -> None:
 
 
 @given(point, angle, half_pitch, angle, point)
-def test_transform_e_b_and_its_inverse(p: tuple[float, float, float], roll: float, pitch: float,
-                                       yaw: float, q: tuple[float, float, float]) -> None:
+def test_transform_e_b_and_its_inverse(
+    p: tuple[float, float, float],
+    roll: float,
+    pitch: float,
+    yaw: float,
+    q: tuple[float, float, float],
+) -> None:
     e_t_b = fr.transform_e_b(p, [roll, pitch, yaw])
     b_t_e = fr.transform_b_e(p, [roll, pitch, yaw])
     np.testing.assert_allclose(e_t_b @ b_t_e, np.eye(4), atol=1e-9)
@@ -55,15 +61,20 @@ def test_eq12_inspection_point_into_the_arm_frame() -> None:
     # and 0.3 m below it; 0.1 m West is 0.1 m to the left (+Y0).
     p0 = fr.point_e_to_0([0.9, 3.0, 2.5], pos, rpy, arm_base_b)
     np.testing.assert_allclose(p0, [0.75, 0.1, -0.3], atol=1e-12)
-    np.testing.assert_allclose(fr.point_0_to_e(p0, pos, rpy, arm_base_b), [0.9, 3.0, 2.5],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        fr.point_0_to_e(p0, pos, rpy, arm_base_b), [0.9, 3.0, 2.5], atol=1e-12
+    )
 
 
 @given(point, angle, half_pitch, angle, point, point)
-def test_eq12_is_the_product_of_0_T_B_and_B_T_E(p: tuple[float, float, float], roll: float,
-                                                 pitch: float, yaw: float,
-                                                 base: tuple[float, float, float],
-                                                 q: tuple[float, float, float]) -> None:
+def test_eq12_is_the_product_of_0_T_B_and_B_T_E(
+    p: tuple[float, float, float],
+    roll: float,
+    pitch: float,
+    yaw: float,
+    base: tuple[float, float, float],
+    q: tuple[float, float, float],
+) -> None:
     rpy = [roll, pitch, yaw]
     t = fr.transform_0_b(base) @ fr.transform_b_e(p, rpy)
     np.testing.assert_allclose(fr.transform_0_e(p, rpy, base), t, atol=1e-9)
@@ -81,23 +92,22 @@ def test_enu_ned_positions_and_headings() -> None:
 
 
 @given(angle, half_pitch, angle)
-def test_px4_euler_angles_describe_the_same_attitude(roll: float, pitch: float, yaw: float
-                                                     ) -> None:
+def test_px4_euler_angles_describe_the_same_attitude(roll: float, pitch: float, yaw: float) -> None:
     rpy = [roll, pitch, yaw]
     r_enu_flu = fr.rotation_e_b(rpy)
     expected = fr.matrix_enu_to_ned() @ r_enu_flu @ fr.matrix_flu_to_frd()
     r_ned_frd = fr.rotation_ned_frd(fr.rpy_enu_flu_to_ned_frd(rpy))
     np.testing.assert_allclose(r_ned_frd, expected, atol=1e-9)
     np.testing.assert_allclose(
-        fr.rotation_e_b(fr.rpy_ned_frd_to_enu_flu(fr.rpy_enu_flu_to_ned_frd(rpy))), r_enu_flu,
+        fr.rotation_e_b(fr.rpy_ned_frd_to_enu_flu(fr.rpy_enu_flu_to_ned_frd(rpy))),
+        r_enu_flu,
         atol=1e-9,
     )
 
 
 @settings(max_examples=50)
 @given(point, angle)
-def test_array_frame_matches_the_world_geometry(p: tuple[float, float, float], yaw: float
-                                                ) -> None:
+def test_array_frame_matches_the_world_geometry(p: tuple[float, float, float], yaw: float) -> None:
     origin = [3.0, 4.0, 1.5]
     back = fr.point_p_to_e(fr.point_e_to_p(p, origin, yaw), origin, yaw)
     np.testing.assert_allclose(back, p, atol=1e-9)

@@ -38,7 +38,7 @@ class Rig:
     async def next_fixes(self, n: int, timeout_s: float = 3.0) -> list[TotalStationFix]:
         start = len(self.fixes())
         async with asyncio.timeout(timeout_s):
-            while len(self.fixes()) < start + n:  # noqa: ASYNC110 - polling the recording
+            while len(self.fixes()) < start + n:
                 await asyncio.sleep(0.01)
         return self.fixes()[start : start + n]
 
@@ -51,8 +51,9 @@ def make_emulator(world: World) -> TotalStationEmulator:
 
 
 @pytest.fixture(params=[False, True], ids=["plain", "crc"])
-async def rig(request: pytest.FixtureRequest, paper_scenario: Scenario, hil_dir: Path
-              ) -> AsyncIterator[Rig]:
+async def rig(
+    request: pytest.FixtureRequest, paper_scenario: Scenario, hil_dir: Path
+) -> AsyncIterator[Rig]:
     world = World(paper_scenario)
     world.vehicle.contact = "air"
     world.vehicle.position_e = np.array([3.0, 4.0, 3.0])
@@ -62,9 +63,16 @@ async def rig(request: pytest.FixtureRequest, paper_scenario: Scenario, hil_dir:
     published: list[tuple[str, object]] = []
     s = world.scenario.total_station_e
     client = TotalStationClient(
-        port.path, 115200, lambda t, m: published.append((t, m)), poll_hz=20.0,
-        use_crc=bool(request.param), station_e=(s[0], s[1], s[2]), prism_lever_arm_b_m=ARM,
-        request_timeout_s=0.2, reacquire_interval_s=0.2, reconnect_interval_s=0.05,
+        port.path,
+        115200,
+        lambda t, m: published.append((t, m)),
+        poll_hz=20.0,
+        use_crc=bool(request.param),
+        station_e=(s[0], s[1], s[2]),
+        prism_lever_arm_b_m=ARM,
+        request_timeout_s=0.2,
+        reacquire_interval_s=0.2,
+        reconnect_interval_s=0.05,
     )
     async with asyncio.TaskGroup() as tg:
         emu_task = tg.create_task(emu.run())
@@ -285,9 +293,13 @@ async def test_client_over_a_socket_relay(paper_scenario: Scenario) -> None:
     fixes: list[TotalStationFix] = []
     s = world.scenario.total_station_e
     client = TotalStationClient(
-        f"socket://127.0.0.1:{port}", 115200,
+        f"socket://127.0.0.1:{port}",
+        115200,
         lambda t, m: fixes.append(m) if isinstance(m, TotalStationFix) else None,
-        poll_hz=20.0, use_crc=True, station_e=(s[0], s[1], s[2]), prism_lever_arm_b_m=ARM,
+        poll_hz=20.0,
+        use_crc=True,
+        station_e=(s[0], s[1], s[2]),
+        prism_lever_arm_b_m=ARM,
     )
     client.set_attitude(0.0, 0.0, 0.0)
     async with server, asyncio.TaskGroup() as tg:
@@ -295,7 +307,7 @@ async def test_client_over_a_socket_relay(paper_scenario: Scenario) -> None:
         try:
             await client.wait_tracking(5.0)
             async with asyncio.timeout(3):
-                while len(fixes) < 5:  # noqa: ASYNC110 - polling the recording
+                while len(fixes) < 5:
                     await asyncio.sleep(0.02)
         finally:
             for t in tasks:

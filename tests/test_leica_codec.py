@@ -26,12 +26,14 @@ numbers = st.one_of(
     st.integers(-(10**9), 10**9).map(str),
     st.floats(-1e6, 1e6, allow_nan=False).map(format_float),
 )
-values = st.lists(st.one_of(numbers, st.text("ABCXYZ019 ", max_size=8).map(lambda s: f'"{s}"')),
-                  max_size=9).map(tuple)
+values = st.lists(
+    st.one_of(numbers, st.text("ABCXYZ019 ", max_size=8).map(lambda s: f'"{s}"')), max_size=9
+).map(tuple)
 trids = st.integers(0, 32767)
 requests = st.builds(GeoComRequest, st.integers(0, 65535), values, trids, st.booleans())
-replies = st.builds(GeoComReply, st.integers(0, 65535), values, trids, st.integers(0, 3200),
-                    st.booleans())
+replies = st.builds(
+    GeoComReply, st.integers(0, 65535), values, trids, st.integers(0, 3200), st.booleans()
+)
 
 
 def test_crc_is_arc_with_its_check_value() -> None:
@@ -64,8 +66,10 @@ def test_reply_round_trip(rep: GeoComReply) -> None:
 def test_lines_one_byte_and_random_splits_with_garbage(
     reps: list[GeoComReply], rnd: random.Random
 ) -> None:
-    stream = b"".join(bytes(rnd.choice(b"xyz\x00\xff") for _ in range(rnd.randint(0, 5)))
-                      + r.to_bytes() for r in reps)
+    stream = b"".join(
+        bytes(rnd.choice(b"xyz\x00\xff") for _ in range(rnd.randint(0, 5))) + r.to_bytes()
+        for r in reps
+    )
     one = LineBuffer()
     lines = [ln for b in stream for ln in one.feed(bytes([b]))]
     assert [GeoComReply.from_bytes(ln) for ln in lines] == reps
@@ -82,8 +86,9 @@ def test_lines_one_byte_and_random_splits_with_garbage(
 def test_ten_thousand_garbage_and_mutations_raise_only_the_codec_error() -> None:
     rnd = random.Random(2)
     good = [
-        GeoComReply(0, Coordinate(1.5, -2.0, 3.25, 99, 1.5, -2.0, 3.25, 99).values(), 12, 0, True)
-        .to_bytes(),
+        GeoComReply(
+            0, Coordinate(1.5, -2.0, 3.25, 99, 1.5, -2.0, 3.25, 99).values(), 12, 0, True
+        ).to_bytes(),
         GeoComRequest(2082, ("100", "1"), 4, True).to_bytes(),
         GeoComReply(1284, ("1",), 3).to_bytes(),
     ]

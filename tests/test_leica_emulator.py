@@ -120,7 +120,7 @@ async def test_emulator_survives_ten_thousand_random_lines(bench: Bench) -> None
     import random
 
     rnd = random.Random(7)
-    alphabet = b"%R1Q,0123456789:.-\"\r\n abc"
+    alphabet = b'%R1Q,0123456789:.-"\r\n abc'
     for _ in range(10_000):
         bench.emu.feed(bytes(rnd.choice(alphabet) for _ in range(rnd.randint(1, 40))))
     bench.emu.feed(b"\r\n")

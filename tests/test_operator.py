@@ -45,9 +45,14 @@ class Control:
         return out
 
     def status(self) -> OperatorStatus:
-        return mission_status(self.state, elapsed_s=83.2, position_e=(1.0, 2.5, 0.4),
-                              fix_quality="fine (prism locked)", battery_fraction=0.76,
-                              battery_voltage_v=15.9)
+        return mission_status(
+            self.state,
+            elapsed_s=83.2,
+            position_e=(1.0, 2.5, 0.4),
+            fix_quality="fine (prism locked)",
+            battery_fraction=0.76,
+            battery_voltage_v=15.9,
+        )
 
     def describe(self) -> str:
         return tm.describe(self.state)
@@ -72,8 +77,11 @@ def sock_dir(tmp_path: Path) -> Iterator[Path]:
 
 
 def own_group() -> str:
-    return "dialout" if os.getuid() == 0 and _group_exists("dialout") else \
-        grp.getgrgid(os.getgid()).gr_name
+    return (
+        "dialout"
+        if os.getuid() == 0 and _group_exists("dialout")
+        else grp.getgrgid(os.getgid()).gr_name
+    )
 
 
 def _group_exists(name: str) -> bool:
@@ -91,8 +99,12 @@ Records = list[tuple[str, object]]
 async def served(sock_dir: Path) -> AsyncIterator[tuple[OperatorServer, Control, Records]]:
     control = Control()
     records: Records = []
-    server = OperatorServer(sock_dir / "run" / "operator.sock", TaskManagerHandler(control),
-                            lambda topic, msg: records.append((topic, msg)), group=own_group())
+    server = OperatorServer(
+        sock_dir / "run" / "operator.sock",
+        TaskManagerHandler(control),
+        lambda topic, msg: records.append((topic, msg)),
+        group=own_group(),
+    )
     async with server:
         yield server, control, records
 
@@ -124,8 +136,9 @@ async def connect(server: OperatorServer) -> Client:
     return Client(reader, writer)
 
 
-async def test_socket_is_group_owned_and_0660(served: tuple[OperatorServer, Control, Records]
-                                              ) -> None:
+async def test_socket_is_group_owned_and_0660(
+    served: tuple[OperatorServer, Control, Records],
+) -> None:
     server, _, _ = served
     st = server.path.stat()
     assert stat.S_ISSOCK(st.st_mode)
@@ -196,8 +209,9 @@ async def test_base_teleop_allowed_paused_on_the_ground(sock_dir: Path) -> None:
     control = Control()
     control.submit(tm.OperatorPause())  # paused on the ground at home, armed: refused
     control.submit(tm.VehicleReport(armed=False, airborne=False))
-    async with OperatorServer(sock_dir / "op.sock", TaskManagerHandler(control),
-                              lambda t, m: None) as server:
+    async with OperatorServer(
+        sock_dir / "op.sock", TaskManagerHandler(control), lambda t, m: None
+    ) as server:
         c = await connect(server)
         r = await c.request(request="base-teleop", speed=0.05, steering=-10, duration=2)
         await c.close()
@@ -218,7 +232,9 @@ async def test_base_teleop_allowed_paused_on_the_ground(sock_dir: Path) -> None:
     ],
 )
 async def test_malformed_and_unknown_requests_get_an_error_reply(
-    served: tuple[OperatorServer, Control, Records], line: bytes, error: str,
+    served: tuple[OperatorServer, Control, Records],
+    line: bytes,
+    error: str,
 ) -> None:
     server, control, records = served
     before = control.state
@@ -270,8 +286,9 @@ class Broken:
 
 
 async def test_handler_errors_and_slowness_become_error_replies(sock_dir: Path) -> None:
-    async with OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None,
-                              request_timeout_s=0.2) as server:
+    async with OperatorServer(
+        sock_dir / "op.sock", Broken(), lambda t, m: None, request_timeout_s=0.2
+    ) as server:
         c = await connect(server)
         r = await c.request(request="status")
         assert r == {"id": None, "ok": False, "error": "internal error: ZeroDivisionError: oops"}
@@ -320,8 +337,9 @@ async def test_stale_socket_is_replaced_and_a_live_one_refused(sock_dir: Path) -
     with pytest.raises(OperatorError, match="not a socket"):
         await OperatorServer(path, Broken(), lambda t, m: None).start()
     with pytest.raises(OperatorError, match="group 'no-such-group-x' does not exist"):
-        await OperatorServer(sock_dir / "b.sock", Broken(), lambda t, m: None,
-                             group="no-such-group-x").start()
+        await OperatorServer(
+            sock_dir / "b.sock", Broken(), lambda t, m: None, group="no-such-group-x"
+        ).start()
 
 
 async def test_run_serves_until_cancelled(sock_dir: Path) -> None:
@@ -343,7 +361,8 @@ async def test_run_serves_until_cancelled(sock_dir: Path) -> None:
 
 
 async def test_ctl_status_is_human_readable(
-    served: tuple[OperatorServer, Control, Records], capsys: pytest.CaptureFixture[str],
+    served: tuple[OperatorServer, Control, Records],
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     server, control, _ = served
     control.submit(tm.ArmCollision("tcp error 4 cm"))
@@ -361,7 +380,8 @@ async def test_ctl_status_is_human_readable(
 
 
 async def test_ctl_commands_and_exit_codes(
-    served: tuple[OperatorServer, Control, Records], capsys: pytest.CaptureFixture[str],
+    served: tuple[OperatorServer, Control, Records],
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     server, control, _ = served
     sock = str(server.path)
@@ -369,8 +389,20 @@ async def test_ctl_commands_and_exit_codes(
     assert capsys.readouterr().out.startswith("PAUSED")
     assert await asyncio.to_thread(ctl.main, ["--socket", sock, "pause"]) == ctl.EXIT_REFUSED
     assert "pause refused: not possible in PAUSED" in capsys.readouterr().err
-    code = await asyncio.to_thread(ctl.main, ["--socket", sock, "base-teleop", "--speed", "0.05",
-                                              "--steering", "-10", "--duration", "2"])
+    code = await asyncio.to_thread(
+        ctl.main,
+        [
+            "--socket",
+            sock,
+            "base-teleop",
+            "--speed",
+            "0.05",
+            "--steering",
+            "-10",
+            "--duration",
+            "2",
+        ],
+    )
     assert code == ctl.EXIT_REFUSED
     assert "base-teleop refused: the vehicle is armed" in capsys.readouterr().err
     assert await asyncio.to_thread(ctl.main, ["--socket", sock, "--json", "resume"]) == 0
@@ -383,7 +415,8 @@ async def test_ctl_commands_and_exit_codes(
 
 
 def test_ctl_says_clearly_when_the_daemon_is_not_running(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     missing = tmp_path / "nothing.sock"
     assert ctl.main(["--socket", str(missing), "status"]) == ctl.EXIT_NOT_RUNNING
@@ -395,8 +428,15 @@ def test_ctl_says_clearly_when_the_daemon_is_not_running(
 async def test_pipebotctl_as_a_process(served: tuple[OperatorServer, Control, Records]) -> None:
     server, _, _ = served
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "pipebotd.operator.ctl", "--socket", str(server.path), "status",
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT,
+        sys.executable,
+        "-m",
+        "pipebotd.operator.ctl",
+        "--socket",
+        str(server.path),
+        "status",
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     async with asyncio.timeout(30):
@@ -406,7 +446,8 @@ async def test_pipebotctl_as_a_process(served: tuple[OperatorServer, Control, Re
 
 
 def test_ctl_on_a_stale_socket_file_says_not_running(
-    sock_dir: Path, capsys: pytest.CaptureFixture[str],
+    sock_dir: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     path = sock_dir / "stale.sock"
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -417,7 +458,8 @@ def test_ctl_on_a_stale_socket_file_says_not_running(
 
 
 async def test_ctl_when_the_daemon_hangs_up_or_stays_silent(
-    sock_dir: Path, capsys: pytest.CaptureFixture[str],
+    sock_dir: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     async def hang_up(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         await reader.readline()
@@ -427,13 +469,16 @@ async def test_ctl_when_the_daemon_hangs_up_or_stays_silent(
         await reader.read()  # until the client gives up
         writer.close()
 
-    for handler, expected in ((hang_up, "closed the connection without answering"),
-                              (silent, "did not answer within 0.3 s")):
+    for handler, expected in (
+        (hang_up, "closed the connection without answering"),
+        (silent, "did not answer within 0.3 s"),
+    ):
         path = sock_dir / f"{handler.__name__}.sock"
         server = await asyncio.start_unix_server(handler, path=str(path))
         try:
             code = await asyncio.to_thread(
-                ctl.main, ["--socket", str(path), "--timeout", "0.3", "status"])
+                ctl.main, ["--socket", str(path), "--timeout", "0.3", "status"]
+            )
         finally:
             server.close()
             await server.wait_closed()
@@ -442,15 +487,19 @@ async def test_ctl_when_the_daemon_hangs_up_or_stays_silent(
 
 
 async def test_connections_beyond_the_limit_are_refused_politely(sock_dir: Path) -> None:
-    async with OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None,
-                              max_connections=1) as server:
+    async with OperatorServer(
+        sock_dir / "op.sock", Broken(), lambda t, m: None, max_connections=1
+    ) as server:
         first = await connect(server)
         assert (await first.request(request="abort"))["ok"]
         second = await connect(server)
         async with asyncio.timeout(5):
             line = await second.reader.readline()
-        assert json.loads(line) == {"id": None, "ok": False,
-                                    "error": "too many operator connections"}
+        assert json.loads(line) == {
+            "id": None,
+            "ok": False,
+            "error": "too many operator connections",
+        }
         assert await second.reader.read() == b""
         await second.close()
         assert (await first.request(request="abort"))["ok"]
@@ -469,8 +518,9 @@ async def test_a_failing_recorder_does_not_silence_the_operator(sock_dir: Path) 
 
 
 async def test_idle_clients_are_dropped(sock_dir: Path) -> None:
-    async with OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None,
-                              idle_timeout_s=0.2) as server:
+    async with OperatorServer(
+        sock_dir / "op.sock", Broken(), lambda t, m: None, idle_timeout_s=0.2
+    ) as server:
         c = await connect(server)
         async with asyncio.timeout(5):
             assert await c.reader.read() == b""  # the server hung up on us

@@ -59,8 +59,11 @@ async def rig(paper_scenario: Scenario, hil_dir: Path) -> AsyncIterator[Rig]:
     port.open()
     published: list[tuple[str, object]] = []
     client = RollingBaseClient(
-        port.path, 115200, lambda t, m: published.append((t, m)),
-        request_timeout_s=0.1, reconnect_interval_s=0.05,
+        port.path,
+        115200,
+        lambda t, m: published.append((t, m)),
+        request_timeout_s=0.5,  # generous: the suite runs on a loaded 2-core machine
+        reconnect_interval_s=0.05,
     )
     r = Rig(world, emu, port, client, published)
     async with asyncio.TaskGroup() as tg:

@@ -105,8 +105,9 @@ def test_ten_thousand_garbage_and_mutated_inputs_raise_only_the_codec_error() ->
     rnd = random.Random(4)
     good = [
         Frame(1, Drive(120, 800)).to_bytes(),
-        Frame(2, Telemetry(5, 1, 2, 3, 4, 12000, BaseState.ENABLED, TelemetryFlag.NONE, 0, 0, 1))
-        .to_bytes(),
+        Frame(
+            2, Telemetry(5, 1, 2, 3, 4, 12000, BaseState.ENABLED, TelemetryFlag.NONE, 0, 0, 1)
+        ).to_bytes(),
         Frame(3, Enable(300)).to_bytes(),
     ]
     buf = FrameBuffer()

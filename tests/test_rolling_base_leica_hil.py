@@ -24,7 +24,8 @@ async def test_base_and_station_under_pipebot_hil(paper_scenario: Scenario, hil_
     world.vehicle.array_index = 0
     server = HilServer(world, hil_dir)
     assert {d.name for d in server.devices if isinstance(d, PtyDevice)} >= {
-        "rolling-base", "total-station"
+        "rolling-base",
+        "total-station",
     }
     seen: list[tuple[str, object]] = []
 
@@ -39,8 +40,13 @@ async def test_base_and_station_under_pipebot_hil(paper_scenario: Scenario, hil_
         s = paper_scenario.total_station_e
         base = RollingBaseClient(ports["rolling-base"], 115200, publish, request_timeout_s=0.1)
         station = TotalStationClient(
-            ports["total-station"], 115200, publish, poll_hz=10.0,
-            station_e=(s[0], s[1], s[2]), request_timeout_s=0.3, reacquire_interval_s=0.3,
+            ports["total-station"],
+            115200,
+            publish,
+            poll_hz=10.0,
+            station_e=(s[0], s[1], s[2]),
+            request_timeout_s=0.3,
+            reacquire_interval_s=0.3,
         )
         station.set_attitude(0.0, 0.0, 0.0)
         tasks = [tg.create_task(base.run()), tg.create_task(station.run())]
@@ -61,12 +67,14 @@ async def test_base_and_station_under_pipebot_hil(paper_scenario: Scenario, hil_
             assert np.linalg.norm(np.array(fix.position_e) - world.vehicle.position_e) < 0.005
 
             # the command stream goes missing: the board stops by itself
-            await ctl.request({"cmd": "fault", "device": "rolling-base",
-                               "set": {"ignore_commands": True}})
+            await ctl.request(
+                {"cmd": "fault", "device": "rolling-base", "set": {"ignore_commands": True}}
+            )
             await asyncio.sleep(0.6)
             assert base.telemetry is not None and base.telemetry.state == "timed_out"
-            await ctl.request({"cmd": "fault", "device": "rolling-base",
-                               "set": {"ignore_commands": False}})
+            await ctl.request(
+                {"cmd": "fault", "device": "rolling-base", "set": {"ignore_commands": False}}
+            )
 
             # lost prism through the world switch, then back
             await ctl.request({"cmd": "world", "set": {"prism_blocked": True}})
@@ -89,8 +97,9 @@ async def test_base_and_station_under_pipebot_hil(paper_scenario: Scenario, hil_
                 t.cancel()
             hil.cancel()
     fixes = [m for t, m in seen if t == "total-station/fix" and isinstance(m, TotalStationFix)]
-    tel = [m for t, m in seen if t == "rolling-base/telemetry"
-           and isinstance(m, RollingBaseTelemetry)]
+    tel = [
+        m for t, m in seen if t == "rolling-base/telemetry" and isinstance(m, RollingBaseTelemetry)
+    ]
     assert len(fixes) > 20 and len(tel) > 100
     # the recording holds every frame each way
     raw_tx = [m for t, m in seen if t == "rolling-base/raw" and getattr(m, "direction", "") == "tx"]

@@ -49,8 +49,9 @@ def test_the_unit_says_what_the_issue_asks() -> None:
 
 
 def test_the_shipped_config_fits_the_unit_directories() -> None:
-    cfg = PipebotConfig.model_validate(tomllib.loads((ROOT / "config" / "pipebotd.toml")
-                                                     .read_text()))
+    cfg = PipebotConfig.model_validate(
+        tomllib.loads((ROOT / "config" / "pipebotd.toml").read_text())
+    )
     assert cfg.operator.socket.parent == Path("/run/pipebotd")  # RuntimeDirectory=
     assert cfg.recorder.directory.is_relative_to("/var/lib/pipebotd")  # StateDirectory=
     assert cfg.operator.group == "pipebot"
@@ -61,8 +62,9 @@ def test_the_shipped_config_fits_the_unit_directories() -> None:
 def _verifiable_copy(tmp_path: Path) -> Path:
     """The unit with ExecStart pointing at a program this machine has (same arguments)."""
     text = UNIT.read_text()
-    text, n = re.subn(r"^ExecStart=/opt/pipebotd/\.venv/bin/pipebotd ",
-                      "ExecStart=/bin/true ", text, flags=re.M)
+    text, n = re.subn(
+        r"^ExecStart=/opt/pipebotd/\.venv/bin/pipebotd ", "ExecStart=/bin/true ", text, flags=re.M
+    )
     assert n == 1
     copy = tmp_path / "pipebotd.service"
     copy.write_text(text)
@@ -73,8 +75,13 @@ def _verifiable_copy(tmp_path: Path) -> Path:
 def test_systemd_analyze_verify(tmp_path: Path) -> None:
     assert ANALYZE is not None
     copy = _verifiable_copy(tmp_path)
-    proc = subprocess.run([ANALYZE, "verify", "--recursive-errors=yes", str(copy)],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [ANALYZE, "verify", "--recursive-errors=yes", str(copy)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "pipebotd.service" not in proc.stderr, proc.stderr
 
@@ -85,15 +92,25 @@ def test_systemd_analyze_verify_catches_a_broken_unit(tmp_path: Path) -> None:
     assert ANALYZE is not None
     copy = _verifiable_copy(tmp_path)
     copy.write_text(copy.read_text().replace("Type=notify", "Type=notfy"))
-    proc = subprocess.run([ANALYZE, "verify", "--recursive-errors=yes", str(copy)],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [ANALYZE, "verify", "--recursive-errors=yes", str(copy)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert "notfy" in proc.stderr
 
 
 def exposure(path: Path) -> float:
     assert ANALYZE is not None
-    proc = subprocess.run([ANALYZE, "security", "--offline=true", "--no-pager", str(path)],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [ANALYZE, "security", "--offline=true", "--no-pager", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     m = re.search(r"Overall exposure level for \S+: (\d+(?:\.\d+)?)", proc.stdout)
     assert m, proc.stdout + proc.stderr
     return float(m.group(1))
@@ -116,9 +133,17 @@ def test_sysusers_creates_the_service_account(tmp_path: Path) -> None:
     (tmp_path / "etc" / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
     (tmp_path / "etc" / "group").write_text("root:x:0:\ndialout:x:20:\n")
     proc = subprocess.run(
-        ["systemd-sysusers", "--dry-run", f"--root={tmp_path}",
-         "--replace=/usr/lib/sysusers.d/pipebotd.conf", str(SYSUSERS)],
-        capture_output=True, text=True, timeout=60, check=False,
+        [
+            "systemd-sysusers",
+            "--dry-run",
+            f"--root={tmp_path}",
+            "--replace=/usr/lib/sysusers.d/pipebotd.conf",
+            str(SYSUSERS),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout + proc.stderr
@@ -153,8 +178,9 @@ def test_udev_rules_give_each_device_a_stable_link() -> None:
             assert re.fullmatch(r"[0-9a-f]{4}", keys["ATTRS{idVendor}"][1])
             assert keys["GROUP"] == ("=", "dialout") and keys["MODE"] == ("=", "0660")
             links[keys["SYMLINK"][1]] = keys["ATTRS{serial}"][1]
-    assert {"pipebot-herkulex", "pipebot-microservo", "pipebot-base",
-            "pipebot-autopilot"} <= set(links)
+    assert {"pipebot-herkulex", "pipebot-microservo", "pipebot-base", "pipebot-autopilot"} <= set(
+        links
+    )
     text = RULES.read_text()
     for placeholder in links.values():
         assert text.count(placeholder) >= 2, f"{placeholder} is not documented in the header"

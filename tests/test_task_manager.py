@@ -75,9 +75,19 @@ PAPER = tm.build_phases(inspection_plan(2), CONFIG)
 
 def test_paper_mission_has_the_13_phases_of_section_v_a() -> None:
     assert [p.kind for p in PAPER] == [
-        K.TAKEOFF, K.FLY, K.LAND, K.ROLL, K.INSPECT,
-        K.TAKEOFF, K.FLY, K.LAND, K.ROLL, K.INSPECT,
-        K.TAKEOFF, K.FLY, K.LAND,
+        K.TAKEOFF,
+        K.FLY,
+        K.LAND,
+        K.ROLL,
+        K.INSPECT,
+        K.TAKEOFF,
+        K.FLY,
+        K.LAND,
+        K.ROLL,
+        K.INSPECT,
+        K.TAKEOFF,
+        K.FLY,
+        K.LAND,
     ]
     assert [p.title for p in PAPER] == [
         "take-off",
@@ -101,9 +111,25 @@ def test_program_arms_before_every_take_off_and_disarms_after_every_landing() ->
     program = tm.mission_program(PAPER)
     names = [s.value if isinstance(s, Command) else s.index for s in program]
     assert names == [
-        "arm", 0, 1, 2, "disarm", 3, 4,
-        "arm", 5, 6, 7, "disarm", 8, 9,
-        "arm", 10, 11, 12, "disarm",
+        "arm",
+        0,
+        1,
+        2,
+        "disarm",
+        3,
+        4,
+        "arm",
+        5,
+        6,
+        7,
+        "disarm",
+        8,
+        9,
+        "arm",
+        10,
+        11,
+        12,
+        "disarm",
     ]
 
 
@@ -125,14 +151,16 @@ def test_entry_checks_and_safe_exits_per_kind() -> None:
     assert by_kind[K.FLY].safe_exit is tm.SafeExit.HOLD
     assert by_kind[K.ROLL].safe_exit is tm.SafeExit.STOP_ROLLERS
     assert by_kind[K.INSPECT].safe_exit is tm.SafeExit.RETRACT_ARM
-    no_disarm = tm.build_phases(inspection_plan(1), dataclasses.replace(CONFIG,
-                                                                        disarm_on_array=False))
+    no_disarm = tm.build_phases(
+        inspection_plan(1), dataclasses.replace(CONFIG, disarm_on_array=False)
+    )
     assert Check.DISARMED not in no_disarm[3].checks
 
 
 def test_timeouts_grow_with_the_segment_length() -> None:
-    cfg = TaskConfig(phase_timeout_s=10.0, cruise_speed_m_s=1.0, roll_speed_m_s=0.1,
-                     timeout_margin=3.0)
+    cfg = TaskConfig(
+        phase_timeout_s=10.0, cruise_speed_m_s=1.0, roll_speed_m_s=0.1, timeout_margin=3.0
+    )
     plan = inspection_plan(1)
     long_fly = plan.segments[1].model_copy(update={"length_m": 100.0})
     plan = plan.model_copy(update={"segments": [plan.segments[0], long_fly, *plan.segments[2:]]})
@@ -160,13 +188,22 @@ def _seg(kind: K, array: str | None = None) -> Segment:
         ([_seg(K.TAKEOFF), _seg(K.ROLL, "a")], "roll cannot come after takeoff"),
         ([_seg(K.TAKEOFF), _seg(K.FLY), _seg(K.LAND, "a")], "must end landing at home"),
         ([_seg(K.TAKEOFF), _seg(K.LAND), _seg(K.ROLL)], "roll without an array"),
-        ([_seg(K.TAKEOFF), _seg(K.FLY), _seg(K.LAND, "a"), _seg(K.FLY)],
-         "fly cannot come after land"),
+        (
+            [_seg(K.TAKEOFF), _seg(K.FLY), _seg(K.LAND, "a"), _seg(K.FLY)],
+            "fly cannot come after land",
+        ),
     ],
 )
 def test_plans_that_cannot_be_flown_are_refused(segments: list[Segment], message: str) -> None:
-    plan = Plan(scenario="x", mode="exact", segments=segments, cost=0.0, distance_flown_m=0.0,
-                distance_rolled_m=0.0, energy_j=0.0)
+    plan = Plan(
+        scenario="x",
+        mode="exact",
+        segments=segments,
+        cost=0.0,
+        distance_flown_m=0.0,
+        distance_rolled_m=0.0,
+        energy_j=0.0,
+    )
     with pytest.raises(PlanError, match=message):
         tm.build_phases(plan, CONFIG)
 
@@ -230,8 +267,11 @@ def started_phase(n: int) -> Any:
 
 def run_to(phase: int, config: TaskConfig = CONFIG, phases: Sequence[Phase] = PAPER) -> Trace:
     """A trace whose machine has just started `phase` (its completion not yet reported)."""
-    t = Trace(tm.initial_state(tm.build_phases(inspection_plan(2), config)
-                               if config is not CONFIG else phases, config))
+    t = Trace(
+        tm.initial_state(
+            tm.build_phases(inspection_plan(2), config) if config is not CONFIG else phases, config
+        )
+    )
     t.run(t.feed(Start()), until=started_phase(phase))
     assert t.state.mode is Mode.RUNNING
     assert isinstance(t.state.current, Phase) and t.state.current.index == phase
@@ -254,10 +294,32 @@ def test_nominal_mission_runs_the_13_phases_in_order() -> None:
     assert finishes(t.actions) == [Finish(Outcome.SUCCESS, "mission complete")]
     assert not t.state.facts.armed and not t.state.facts.airborne
     # disarmed before each roll, armed before each take-off
-    kinds = [type(a).__name__ if not isinstance(a, StartPhase) else a.phase.index
-             for a in t.actions if isinstance(a, StartPhase | Arm | Disarm)]
-    assert kinds == ["Arm", 0, 1, 2, "Disarm", 3, 4, "Arm", 5, 6, 7, "Disarm", 8, 9,
-                     "Arm", 10, 11, 12, "Disarm"]
+    kinds = [
+        type(a).__name__ if not isinstance(a, StartPhase) else a.phase.index
+        for a in t.actions
+        if isinstance(a, StartPhase | Arm | Disarm)
+    ]
+    assert kinds == [
+        "Arm",
+        0,
+        1,
+        2,
+        "Disarm",
+        3,
+        4,
+        "Arm",
+        5,
+        6,
+        7,
+        "Disarm",
+        8,
+        9,
+        "Arm",
+        10,
+        11,
+        12,
+        "Disarm",
+    ]
     # every step-starting action comes with its timer
     timers = [a for a in t.actions if isinstance(a, SetTimer)]
     assert len(timers) == 19
@@ -280,9 +342,13 @@ def test_progress_and_status_line() -> None:
 def test_stale_completions_and_timeouts_are_ignored() -> None:
     t = run_to(1)
     before = t.state
-    for ev in (PhaseDone(1, before.epoch - 1), PhaseDone(0, before.epoch),
-               Timeout(before.epoch - 1), CommandDone(Command.ARM, before.epoch),
-               PhaseFailed(2, before.epoch, "x")):
+    for ev in (
+        PhaseDone(1, before.epoch - 1),
+        PhaseDone(0, before.epoch),
+        Timeout(before.epoch - 1),
+        CommandDone(Command.ARM, before.epoch),
+        PhaseFailed(2, before.epoch, "x"),
+    ):
         assert t.feed(ev) == ()
     assert t.state.mode is Mode.RUNNING and t.state.cursor == before.cursor
 
@@ -306,86 +372,233 @@ class Case:
 
 
 CASES = [
-    Case("link lost flying", 1, (LinkLost(),), Mode.LINK_LOST,
-         ("StopRollers", "StopArm", "SetTimer")),
-    Case("link lost flying too long", 1, (LinkLost(), Timeout(-1)), Mode.PILOT,
-         ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish")),
-    Case("link back while flying", 1, (LinkLost(), LinkRestored()), Mode.HOLD,
-         ("Hold", "CancelTimer")),
-    Case("link lost on the array", 3, (LinkLost(),), Mode.LINK_LOST,
-         ("StopRollers", "StopArm", "CancelTimer")),
-    Case("link back on the array", 3, (LinkLost(), LinkRestored()), Mode.ROLLERS_STOPPED,
-         ("StopRollers", "CancelTimer")),
-    Case("pilot takes over", 6, (PilotTakeover("POSCTL"),), Mode.PILOT,
-         ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish")),
-    Case("pilot takes over while paused", 6, (OperatorPause(), PilotTakeover()), Mode.PILOT,
-         ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish")),
+    Case(
+        "link lost flying", 1, (LinkLost(),), Mode.LINK_LOST, ("StopRollers", "StopArm", "SetTimer")
+    ),
+    Case(
+        "link lost flying too long",
+        1,
+        (LinkLost(), Timeout(-1)),
+        Mode.PILOT,
+        ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish"),
+    ),
+    Case(
+        "link back while flying",
+        1,
+        (LinkLost(), LinkRestored()),
+        Mode.HOLD,
+        ("Hold", "CancelTimer"),
+    ),
+    Case(
+        "link lost on the array",
+        3,
+        (LinkLost(),),
+        Mode.LINK_LOST,
+        ("StopRollers", "StopArm", "CancelTimer"),
+    ),
+    Case(
+        "link back on the array",
+        3,
+        (LinkLost(), LinkRestored()),
+        Mode.ROLLERS_STOPPED,
+        ("StopRollers", "CancelTimer"),
+    ),
+    Case(
+        "pilot takes over",
+        6,
+        (PilotTakeover("POSCTL"),),
+        Mode.PILOT,
+        ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish"),
+    ),
+    Case(
+        "pilot takes over while paused",
+        6,
+        (OperatorPause(), PilotTakeover()),
+        Mode.PILOT,
+        ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish"),
+    ),
     Case("fix lost flying", 1, (FixLost("prism lost"),), Mode.HOLD, ("Hold", "SetTimer")),
     Case("fix lost landing", 2, (FixLost(),), Mode.HOLD, ("Hold", "SetTimer")),
-    Case("fix lost holding too long", 1, (FixLost(), Timeout(-1)), Mode.PILOT,
-         ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish")),
-    Case("fix back flying", 1, (FixLost(), FixRestored()), Mode.RUNNING,
-         ("StartPhase", "SetTimer")),
-    Case("fix lost rolling", 3, (FixLost(),), Mode.ROLLERS_STOPPED,
-         ("StopRollers", "CancelTimer")),
-    Case("fix back rolling", 3, (FixLost(), FixRestored()), Mode.RUNNING,
-         ("StartPhase", "SetTimer")),
+    Case(
+        "fix lost holding too long",
+        1,
+        (FixLost(), Timeout(-1)),
+        Mode.PILOT,
+        ("CancelTimer", "StopRollers", "RetractArm", "HandToPilot", "Finish"),
+    ),
+    Case(
+        "fix back flying", 1, (FixLost(), FixRestored()), Mode.RUNNING, ("StartPhase", "SetTimer")
+    ),
+    Case("fix lost rolling", 3, (FixLost(),), Mode.ROLLERS_STOPPED, ("StopRollers", "CancelTimer")),
+    Case(
+        "fix back rolling", 3, (FixLost(), FixRestored()), Mode.RUNNING, ("StartPhase", "SetTimer")
+    ),
     Case("fix lost inspecting", 4, (FixLost(),), Mode.RUNNING, ()),
-    Case("fix lost inspecting, then the take-off waits", 4, (FixLost(), PhaseDone(4, -1)),
-         Mode.ROLLERS_STOPPED, ("StopRollers", "CancelTimer")),
-    Case("fix lost while paused before the take-off from the array", 5,
-         (OperatorPause(), FixLost(), OperatorResume()), Mode.ROLLERS_STOPPED,
-         ("StopRollers", "CancelTimer")),
+    Case(
+        "fix lost inspecting, then the take-off waits",
+        4,
+        (FixLost(), PhaseDone(4, -1)),
+        Mode.ROLLERS_STOPPED,
+        ("StopRollers", "CancelTimer"),
+    ),
+    Case(
+        "fix lost while paused before the take-off from the array",
+        5,
+        (OperatorPause(), FixLost(), OperatorResume()),
+        Mode.ROLLERS_STOPPED,
+        ("StopRollers", "CancelTimer"),
+    ),
     Case("fix lost during the take-off", 5, (FixLost(),), Mode.HOLD, ("Hold", "SetTimer")),
-    Case("offboard rejected", 1, (OffboardRejected("no setpoints"),), Mode.HOLD,
-         ("Hold", "CancelTimer")),
-    Case("offboard rejected, resume", 1, (OffboardRejected(), OperatorResume()), Mode.RUNNING,
-         ("StartPhase", "SetTimer")),
-    Case("arm collision, continue", 4, (ArmCollision("tcp error 4 cm"),), Mode.RUNNING,
-         ("StopArm", "StopRollers", "RetractArm", "SetTimer")),
-    Case("arm collision, abort", 4, (ArmCollision(),), Mode.RETURNING,
-         ("StopArm", "StopRollers", "StopRollers", "StopArm", "RetractArm", "SetTimer"),
-         TaskConfig(on_arm_fault="abort")),
-    Case("servo fault, continue", 4, (ServoFault("elbow", "overload"),), Mode.RUNNING,
-         ("StopArm", "StopRollers", "RetractArm", "SetTimer")),
-    Case("arm does not retract, disarmed on the array", 4, (ServoFault("elbow"), Timeout(-1)),
-         Mode.ABORTED, ("StopRollers", "StopArm", "CancelTimer", "Finish")),
-    Case("arm does not retract, armed", 4,
-         (OperatorPause(), VehicleReport(armed=True, airborne=False), ServoFault("elbow"),
-          OperatorResume(), Timeout(-1)),
-         Mode.ABORTING, ("StopRollers", "StopArm", "Disarm", "SetTimer")),
-    Case("low battery rolling", 3, (LowBattery(0.2),), Mode.RETURNING,
-         ("StopRollers", "StopArm", "RetractArm", "SetTimer")),
-    Case("low battery flying", 6, (LowBattery(0.2),), Mode.RETURNING,
-         ("Hold", "RetractArm", "SetTimer")),
-    Case("geofence flying", 1, (GeofenceBreach("north fence"),), Mode.ABORTING,
-         ("Hold", "LandNow", "SetTimer")),
-    Case("geofence rolling", 3, (GeofenceBreach(),), Mode.ABORTING,
-         ("StopRollers", "StopArm", "RetractArm", "SetTimer")),
-    Case("take-off times out", 5, (Timeout(-1),), Mode.ABORTING,
-         ("StopRollers", "StopArm", "RetractArm", "SetTimer")),
-    Case("fly fails", 6, (PhaseFailed(6, -1, "offboard lost"),), Mode.HOLD,
-         ("Hold", "CancelTimer")),
+    Case(
+        "offboard rejected",
+        1,
+        (OffboardRejected("no setpoints"),),
+        Mode.HOLD,
+        ("Hold", "CancelTimer"),
+    ),
+    Case(
+        "offboard rejected, resume",
+        1,
+        (OffboardRejected(), OperatorResume()),
+        Mode.RUNNING,
+        ("StartPhase", "SetTimer"),
+    ),
+    Case(
+        "arm collision, continue",
+        4,
+        (ArmCollision("tcp error 4 cm"),),
+        Mode.RUNNING,
+        ("StopArm", "StopRollers", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "arm collision, abort",
+        4,
+        (ArmCollision(),),
+        Mode.RETURNING,
+        ("StopArm", "StopRollers", "StopRollers", "StopArm", "RetractArm", "SetTimer"),
+        TaskConfig(on_arm_fault="abort"),
+    ),
+    Case(
+        "servo fault, continue",
+        4,
+        (ServoFault("elbow", "overload"),),
+        Mode.RUNNING,
+        ("StopArm", "StopRollers", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "arm does not retract, disarmed on the array",
+        4,
+        (ServoFault("elbow"), Timeout(-1)),
+        Mode.ABORTED,
+        ("StopRollers", "StopArm", "CancelTimer", "Finish"),
+    ),
+    Case(
+        "arm does not retract, armed",
+        4,
+        (
+            OperatorPause(),
+            VehicleReport(armed=True, airborne=False),
+            ServoFault("elbow"),
+            OperatorResume(),
+            Timeout(-1),
+        ),
+        Mode.ABORTING,
+        ("StopRollers", "StopArm", "Disarm", "SetTimer"),
+    ),
+    Case(
+        "low battery rolling",
+        3,
+        (LowBattery(0.2),),
+        Mode.RETURNING,
+        ("StopRollers", "StopArm", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "low battery flying",
+        6,
+        (LowBattery(0.2),),
+        Mode.RETURNING,
+        ("Hold", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "geofence flying",
+        1,
+        (GeofenceBreach("north fence"),),
+        Mode.ABORTING,
+        ("Hold", "LandNow", "SetTimer"),
+    ),
+    Case(
+        "geofence rolling",
+        3,
+        (GeofenceBreach(),),
+        Mode.ABORTING,
+        ("StopRollers", "StopArm", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "take-off times out",
+        5,
+        (Timeout(-1),),
+        Mode.ABORTING,
+        ("StopRollers", "StopArm", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "fly fails", 6, (PhaseFailed(6, -1, "offboard lost"),), Mode.HOLD, ("Hold", "CancelTimer")
+    ),
     Case("land times out", 7, (Timeout(-1),), Mode.HOLD, ("Hold", "CancelTimer")),
-    Case("roll fails", 8, (PhaseFailed(8, -1, "base not answering"),), Mode.ROLLERS_STOPPED,
-         ("StopRollers", "CancelTimer")),
-    Case("inspect times out", 9, (Timeout(-1),), Mode.RUNNING,
-         ("StopArm", "StopRollers", "RetractArm", "SetTimer")),
+    Case(
+        "roll fails",
+        8,
+        (PhaseFailed(8, -1, "base not answering"),),
+        Mode.ROLLERS_STOPPED,
+        ("StopRollers", "CancelTimer"),
+    ),
+    Case(
+        "inspect times out",
+        9,
+        (Timeout(-1),),
+        Mode.RUNNING,
+        ("StopArm", "StopRollers", "RetractArm", "SetTimer"),
+    ),
     Case("pause flying", 1, (OperatorPause(),), Mode.PAUSED, ("Hold", "CancelTimer")),
-    Case("pause rolling", 3, (OperatorPause(),), Mode.PAUSED,
-         ("StopRollers", "StopArm", "CancelTimer")),
-    Case("resume", 3, (OperatorPause(), OperatorResume()), Mode.RUNNING,
-         ("StartPhase", "SetTimer")),
-    Case("resume twice", 3, (OperatorPause(), OperatorResume(), OperatorResume()), Mode.RUNNING,
-         ("Rejected",)),
+    Case(
+        "pause rolling",
+        3,
+        (OperatorPause(),),
+        Mode.PAUSED,
+        ("StopRollers", "StopArm", "CancelTimer"),
+    ),
+    Case(
+        "resume", 3, (OperatorPause(), OperatorResume()), Mode.RUNNING, ("StartPhase", "SetTimer")
+    ),
+    Case(
+        "resume twice",
+        3,
+        (OperatorPause(), OperatorResume(), OperatorResume()),
+        Mode.RUNNING,
+        ("Rejected",),
+    ),
     Case("abort flying", 6, (OperatorAbort(),), Mode.ABORTING, ("Hold", "LandNow", "SetTimer")),
-    Case("abort on the array", 8, (OperatorAbort(),), Mode.ABORTING,
-         ("StopRollers", "StopArm", "RetractArm", "SetTimer")),
+    Case(
+        "abort on the array",
+        8,
+        (OperatorAbort(),),
+        Mode.ABORTING,
+        ("StopRollers", "StopArm", "RetractArm", "SetTimer"),
+    ),
     Case("abort twice", 8, (OperatorAbort(), OperatorAbort()), Mode.ABORTING, ("Rejected",)),
-    Case("return home from the array", 4, (OperatorReturnHome(),), Mode.RETURNING,
-         ("StopRollers", "StopArm", "RetractArm", "SetTimer")),
-    Case("return home while link lost", 6, (LinkLost(), OperatorReturnHome()), Mode.RETURNING,
-         ("Hold", "RetractArm", "SetTimer")),
+    Case(
+        "return home from the array",
+        4,
+        (OperatorReturnHome(),),
+        Mode.RETURNING,
+        ("StopRollers", "StopArm", "RetractArm", "SetTimer"),
+    ),
+    Case(
+        "return home while link lost",
+        6,
+        (LinkLost(), OperatorReturnHome()),
+        Mode.RETURNING,
+        ("Hold", "RetractArm", "SetTimer"),
+    ),
 ]
 
 
@@ -428,7 +641,8 @@ def test_arm_fault_continue_skips_the_inspection_and_completes() -> None:
     assert t.state.skipped_inspections == (4,)
     assert 4 not in t.state.done_phases and 9 in t.state.done_phases
     assert t.started()[-9:] == [5, 6, 7, 8, 9, 10, 11, 12][-9:] or t.started()[5:] == list(
-        range(5, 13))
+        range(5, 13)
+    )
     (fin,) = finishes(t.actions)
     assert fin.outcome is Outcome.SUCCESS and "skipped in phases [4]" in fin.reason
 
@@ -525,8 +739,15 @@ def test_base_teleop_only_landed_disarmed_and_not_running() -> None:
 
 def test_the_table_covers_every_failsafe_in_every_non_terminal_mode() -> None:
     for mode in (*ACTIVE_MODES, *SUSPENDED_MODES):
-        for ev in (PilotTakeover, LowBattery, GeofenceBreach, ArmCollision, ServoFault,
-                   OperatorAbort, Timeout):
+        for ev in (
+            PilotTakeover,
+            LowBattery,
+            GeofenceBreach,
+            ArmCollision,
+            ServoFault,
+            OperatorAbort,
+            Timeout,
+        ):
             assert (mode, ev) in TRANSITIONS, (mode, ev)
     assert not [k for k in TRANSITIONS if k[0] in TERMINAL_MODES]
 
@@ -539,20 +760,36 @@ EPOCH_SHIFT = st.sampled_from([0, 0, 0, -1, 1])
 @st.composite
 def events(draw: st.DrawFn) -> Any:
     """An event template; epochs are relative to the state's when the event is fed."""
-    return draw(st.one_of(
-        st.builds(VehicleReport, st.booleans(), st.booleans()),
-        st.tuples(st.just("phase_done"), EPOCH_SHIFT),
-        st.tuples(st.just("phase_failed"), EPOCH_SHIFT),
-        st.tuples(st.just("command_done"), EPOCH_SHIFT),
-        st.tuples(st.just("command_failed"), EPOCH_SHIFT),
-        st.tuples(st.just("timeout"), EPOCH_SHIFT),
-        st.sampled_from([
-            Start(), LinkLost(), LinkRestored(), PilotTakeover(), FixLost(), FixRestored(),
-            OffboardRejected(), ArmCollision(), ServoFault("elbow"), LowBattery(0.2),
-            GeofenceBreach(), OperatorPause(), OperatorResume(), OperatorAbort(),
-            OperatorReturnHome(), tm.DefectFound((1.0, 2.0, 1.3), "array-1", 0, "crack"),
-        ]),
-    ))
+    return draw(
+        st.one_of(
+            st.builds(VehicleReport, st.booleans(), st.booleans()),
+            st.tuples(st.just("phase_done"), EPOCH_SHIFT),
+            st.tuples(st.just("phase_failed"), EPOCH_SHIFT),
+            st.tuples(st.just("command_done"), EPOCH_SHIFT),
+            st.tuples(st.just("command_failed"), EPOCH_SHIFT),
+            st.tuples(st.just("timeout"), EPOCH_SHIFT),
+            st.sampled_from(
+                [
+                    Start(),
+                    LinkLost(),
+                    LinkRestored(),
+                    PilotTakeover(),
+                    FixLost(),
+                    FixRestored(),
+                    OffboardRejected(),
+                    ArmCollision(),
+                    ServoFault("elbow"),
+                    LowBattery(0.2),
+                    GeofenceBreach(),
+                    OperatorPause(),
+                    OperatorResume(),
+                    OperatorAbort(),
+                    OperatorReturnHome(),
+                    tm.DefectFound((1.0, 2.0, 1.3), "array-1", 0, "crack"),
+                ]
+            ),
+        )
+    )
 
 
 def realise(template: Any, state: MissionState) -> Event:
@@ -647,16 +884,16 @@ class Vehicle:
             p = a.phase
             if p.kind is K.TAKEOFF:
                 if self.airborne or self.arm_deployed:
-                    self.violations.append(f"take-off {p.index} air={self.airborne} "
-                                           f"arm={self.arm_deployed}")
+                    self.violations.append(
+                        f"take-off {p.index} air={self.airborne} arm={self.arm_deployed}"
+                    )
                 if not self.armed:  # PX4 disarmed by itself meanwhile: it refuses
                     return [PhaseFailed(p.index, a.epoch, "not armed")]
             elif p.kind in (K.FLY, K.LAND):
                 if not self.airborne:
                     self.violations.append(f"{p.kind} {p.index} on the ground")
             elif self.airborne or self.armed:
-                self.violations.append(f"{p.kind} {p.index} armed={self.armed} "
-                                       f"air={self.airborne}")
+                self.violations.append(f"{p.kind} {p.index} armed={self.armed} air={self.airborne}")
             if fail:
                 return [PhaseFailed(p.index, a.epoch, "injected")]
             if p.kind is K.TAKEOFF:
@@ -690,10 +927,24 @@ class Vehicle:
         return out
 
 
-DISTURBANCES = st.sampled_from([
-    "link", "fix", "pilot", "offboard", "collision", "servo", "battery", "geofence",
-    "pause", "abort", "return", "fail", "timeout", "auto_disarm",
-])
+DISTURBANCES = st.sampled_from(
+    [
+        "link",
+        "fix",
+        "pilot",
+        "offboard",
+        "collision",
+        "servo",
+        "battery",
+        "geofence",
+        "pause",
+        "abort",
+        "return",
+        "fail",
+        "timeout",
+        "auto_disarm",
+    ]
+)
 
 
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -735,14 +986,21 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
                 v.armed = False
                 inbox.append(v.report())
             else:
-                inbox.append({
-                    "pilot": PilotTakeover(), "offboard": OffboardRejected(),
-                    "collision": ArmCollision(), "servo": ServoFault("elbow"),
-                    "battery": LowBattery(0.2), "geofence": GeofenceBreach(),
-                    "pause": OperatorPause(), "abort": OperatorAbort(),
-                    "return": OperatorReturnHome(), "timeout": Timeout(-99),
-                    "auto_disarm": VehicleReport(v.armed, v.airborne),
-                }[what])
+                inbox.append(
+                    {
+                        "pilot": PilotTakeover(),
+                        "offboard": OffboardRejected(),
+                        "collision": ArmCollision(),
+                        "servo": ServoFault("elbow"),
+                        "battery": LowBattery(0.2),
+                        "geofence": GeofenceBreach(),
+                        "pause": OperatorPause(),
+                        "abort": OperatorAbort(),
+                        "return": OperatorReturnHome(),
+                        "timeout": Timeout(-99),
+                        "auto_disarm": VehicleReport(v.armed, v.airborne),
+                    }[what]
+                )
         for due, ev in list(later):
             if due <= tick:
                 later.remove((due, ev))
@@ -755,8 +1013,13 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
                 if timer is not None:
                     inbox.append(Timeout(timer))
                 else:
-                    inbox.append({"resume": OperatorResume(), "abort": OperatorAbort(),
-                                  "return": OperatorReturnHome()}[next(ops)])
+                    inbox.append(
+                        {
+                            "resume": OperatorResume(),
+                            "abort": OperatorAbort(),
+                            "return": OperatorReturnHome(),
+                        }[next(ops)]
+                    )
             elif timer is not None and not later:
                 inbox.append(Timeout(timer))
             continue
@@ -820,8 +1083,9 @@ FAILSAFES: dict[str, tuple[Event, frozenset[Mode]]] = {
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.integers(0, 60), st.sampled_from(sorted(FAILSAFES)),
-       st.sampled_from(["continue", "abort"]))
+@given(
+    st.integers(0, 60), st.sampled_from(sorted(FAILSAFES)), st.sampled_from(["continue", "abort"])
+)
 def test_a_failsafe_anywhere_in_the_mission_reaches_its_safe_state(
     completions: int, name: str, on_fault: str
 ) -> None:
@@ -857,8 +1121,9 @@ def test_a_failsafe_anywhere_in_the_mission_reaches_its_safe_state(
         assert s.program[-1] is Command.DISARM
         kinds = [p.kind for p in s.program if isinstance(p, Phase)]
         assert kinds in ([], [K.FLY, K.LAND], [K.TAKEOFF, K.FLY, K.LAND])
-        assert (K.TAKEOFF in kinds) == (not before.facts.airborne
-                                        and before.facts.on_array is not None)
+        assert (K.TAKEOFF in kinds) == (
+            not before.facts.airborne and before.facts.on_array is not None
+        )
     if name == "pilot_takeover":
         assert any(isinstance(a, HandToPilot) for a in out)
     # and from there a faithful runner (and an operator who resumes) finishes safely
@@ -867,9 +1132,13 @@ def test_a_failsafe_anywhere_in_the_mission_reaches_its_safe_state(
         t.run(out)
         if t.state.terminal:
             break
-        out = t.feed(LinkRestored() if t.state.mode is Mode.LINK_LOST else
-                     FixRestored() if t.state.hold_reason is tm.HoldReason.FIX else
-                     OperatorResume())
+        out = t.feed(
+            LinkRestored()
+            if t.state.mode is Mode.LINK_LOST
+            else FixRestored()
+            if t.state.hold_reason is tm.HoldReason.FIX
+            else OperatorResume()
+        )
     assert t.state.terminal, tm.describe(t.state)
     if t.state.mode is not Mode.PILOT:
         assert not t.state.facts.armed and not t.state.facts.airborne

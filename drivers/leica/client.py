@@ -155,7 +155,12 @@ class TotalStationClient:
         self.reacquire_interval_s = reacquire_interval_s
         self.max_silent_requests = max_silent_requests
         self.link = _Link(
-            name, url, baud, self._on_data, self._on_state, publish,
+            name,
+            url,
+            baud,
+            self._on_data,
+            self._on_state,
+            publish,
             reconnect_interval_s=reconnect_interval_s,
         )
         self._lines = LineBuffer()
@@ -199,7 +204,10 @@ class TotalStationClient:
             tg.create_task(self._sessions(), name=f"{self.name}-session")
 
     async def request(
-        self, rpc: int, params: tuple[str, ...] = (), timeout_s: float | None = None,
+        self,
+        rpc: int,
+        params: tuple[str, ...] = (),
+        timeout_s: float | None = None,
         retries: int = 0,
     ) -> GeoComReply:
         """One RPC; raises TotalStationTimeout, NotConnected; the reply may carry any rc."""
@@ -242,7 +250,9 @@ class TotalStationClient:
         gv = await self._ok(Rpc.COM_GetSWVersion)
         fv = await self._ok(Rpc.CSV_GetSWVersion)
         self.info = InstrumentInfo(
-            name, serial, (gv.integer(0), gv.integer(1), gv.integer(2)),
+            name,
+            serial,
+            (gv.integer(0), gv.integer(1), gv.integer(2)),
             (fv.integer(0), fv.integer(1), fv.integer(2)),
         )
         self._event("instrument", str(self.info), "info")

@@ -278,10 +278,14 @@ class Coordinate:
     def values(self, precision: int = 15) -> tuple[str, ...]:
         f = format_float
         return (
-            f(self.east_m, precision), f(self.north_m, precision), f(self.height_m, precision),
+            f(self.east_m, precision),
+            f(self.north_m, precision),
+            f(self.height_m, precision),
             str(self.time_ms),
-            f(self.east_cont_m, precision), f(self.north_cont_m, precision),
-            f(self.height_cont_m, precision), str(self.time_cont_ms),
+            f(self.east_cont_m, precision),
+            f(self.north_cont_m, precision),
+            f(self.height_cont_m, precision),
+            str(self.time_cont_ms),
         )
 
 

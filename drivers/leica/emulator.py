@@ -444,7 +444,12 @@ class TotalStationEmulator(ByteEmulator):
         hz, v, s = _angles(p)
         f = self.precision
         return rc, (
-            format_float(hz, f), format_float(v, f), format_float(1.5e-6, f),
-            format_float(0.0, f), format_float(0.0, f), format_float(1.0e-5, f),
-            format_float(s, f), format_float(20.0, f),
+            format_float(hz, f),
+            format_float(v, f),
+            format_float(1.5e-6, f),
+            format_float(0.0, f),
+            format_float(0.0, f),
+            format_float(1.0e-5, f),
+            format_float(s, f),
+            format_float(20.0, f),
         )

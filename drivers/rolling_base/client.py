@@ -159,7 +159,12 @@ class RollingBaseClient:
         self.firmware_timeout_ms = round(firmware_timeout_s * 1000)
         self.telemetry_silence_s = telemetry_silence_s
         self.link = _Link(
-            name, url, baud, self._on_data, self._on_state, publish,
+            name,
+            url,
+            baud,
+            self._on_data,
+            self._on_state,
+            publish,
             reconnect_interval_s=reconnect_interval_s,
         )
         self._buffer = FrameBuffer()

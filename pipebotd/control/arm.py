@@ -57,11 +57,10 @@ class UnreachableError(ArmKinematicsError):
 class JointLimitError(ArmKinematicsError):
     """A joint value (or speed) lies outside its limit."""
 
-    def __init__(self, joint: str, value: float, lower: float, upper: float,
-                 what: str = "position") -> None:
-        super().__init__(
-            f"{joint} {what} {value:.4f} outside [{lower:.4f}, {upper:.4f}]"
-        )
+    def __init__(
+        self, joint: str, value: float, lower: float, upper: float, what: str = "position"
+    ) -> None:
+        super().__init__(f"{joint} {what} {value:.4f} outside [{lower:.4f}, {upper:.4f}]")
         self.joint = joint
         self.value = value
         self.lower = lower
@@ -154,7 +153,9 @@ class ArmGeometry:
             forearm_m=cfg.forearm_m,
             tool_length_m=cfg.tool_length_m,
             shoulder_offset_0=(
-                cfg.shoulder_offset_0_m[0], cfg.shoulder_offset_0_m[1], cfg.shoulder_offset_0_m[2]
+                cfg.shoulder_offset_0_m[0],
+                cfg.shoulder_offset_0_m[1],
+                cfg.shoulder_offset_0_m[2],
             ),
             limits=limits,
         )
@@ -235,8 +236,9 @@ class ArmKinematics:
         return out
 
     def fk_joints(self, joints: ArmJoints) -> Vec:
-        return self.fk(joints.linear_guide, joints.shoulder_pitch, joints.shoulder_yaw,
-                       joints.elbow)
+        return self.fk(
+            joints.linear_guide, joints.shoulder_pitch, joints.shoulder_yaw, joints.elbow
+        )
 
     def forearm_rotation_0(self, q1: float, q2: float, q3: float) -> Mat:
         """Orientation of the forearm frame (its −Z along the forearm) in {0}."""
@@ -263,8 +265,9 @@ class ArmKinematics:
 
     # -- inverse kinematics --------------------------------------------------------------
 
-    def ik(self, r_tcp_0: VecLike, d0: float, seed: ArmJoints | None = None
-           ) -> tuple[float, float, float]:
+    def ik(
+        self, r_tcp_0: VecLike, d0: float, seed: ArmJoints | None = None
+    ) -> tuple[float, float, float]:
         """Eq. 9: (q1, q2, q3) = IK(⁰r_TCP, d0).
 
         Of the (up to two) elbow solutions, the one within the joint limits closest to
@@ -283,7 +286,8 @@ class ArmKinematics:
         if c3 > 1.0 + 1e-12 or c3 < -1.0 - 1e-12:
             raise UnreachableError(
                 f"TCP target {target.round(4).tolist()} at {math.sqrt(r2):.4f} m from the "
-                f"shoulder is outside the reach [{abs(l1 - l2):.4f}, {l1 + l2:.4f}] m", target
+                f"shoulder is outside the reach [{abs(l1 - l2):.4f}, {l1 + l2:.4f}] m",
+                target,
             )
         c3 = max(-1.0, min(1.0, c3))
         s3 = math.sqrt(max(0.0, 1.0 - c3 * c3))
@@ -295,7 +299,8 @@ class ArmKinematics:
             if abs(float(p[1])) > 1e-7:
                 raise UnreachableError(
                     f"TCP target {target.round(4).tolist()} needs a lateral reach with the "
-                    "elbow straight", target
+                    "elbow straight",
+                    target,
                 )
             yaws = [seed.shoulder_yaw]
         else:
@@ -305,7 +310,8 @@ class ArmKinematics:
                 raise UnreachableError(
                     f"TCP target {target.round(4).tolist()}: lateral offset "
                     f"{float(p[1]):.4f} m exceeds what the forearm gives ({l2 * s3:.4f} m) "
-                    "with the elbow in the shoulder's pitch plane", target
+                    "with the elbow in the shoulder's pitch plane",
+                    target,
                 )
             a2 = math.asin(max(-1.0, min(1.0, s2)))
             yaws = [a2, math.pi - a2]
@@ -328,7 +334,9 @@ class ArmKinematics:
                 if fitted is None:
                     lim = lims[name]
                     violation = JointLimitError(
-                        name, _wrap_near(value, 0.5 * (lim.lower + lim.upper)), lim.lower,
+                        name,
+                        _wrap_near(value, 0.5 * (lim.lower + lim.upper)),
+                        lim.lower,
                         lim.upper,
                     )
                     break
@@ -343,8 +351,13 @@ class ArmKinematics:
             raise violation
         return best
 
-    def ik_joints(self, r_tcp_0: VecLike, d0: float, seed: ArmJoints | None = None,
-                  wrist: tuple[float, float] | None = None) -> ArmJoints:
+    def ik_joints(
+        self,
+        r_tcp_0: VecLike,
+        d0: float,
+        seed: ArmJoints | None = None,
+        wrist: tuple[float, float] | None = None,
+    ) -> ArmJoints:
         """IK as a full configuration; the wrist from ``wrist`` or kept from ``seed``."""
         seed = seed or ArmJoints(linear_guide=d0)
         q1, q2, q3 = self.ik(r_tcp_0, d0, seed)
@@ -356,8 +369,9 @@ class ArmKinematics:
                 lim.check(name, getattr(out, name))
         return out
 
-    def wrist_for_tool_direction(self, q1: float, q2: float, q3: float,
-                                 direction_0: VecLike) -> tuple[float, float]:
+    def wrist_for_tool_direction(
+        self, q1: float, q2: float, q3: float, direction_0: VecLike
+    ) -> tuple[float, float]:
         """(q4, q5) pointing the tool along ``direction_0`` (a unit vector in {0}).
 
         With roll q4 then pitch q5 the tool axis in the forearm frame is

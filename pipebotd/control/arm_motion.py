@@ -52,8 +52,12 @@ class ArmStep:
 
 
 class ArmMotion:
-    def __init__(self, generator: TrajectoryGenerator, detector: CollisionDetector,
-                 hold_playtime_s: float = 0.0448) -> None:
+    def __init__(
+        self,
+        generator: TrajectoryGenerator,
+        detector: CollisionDetector,
+        hold_playtime_s: float = 0.0448,
+    ) -> None:
         self.generator = generator
         self.detector = detector
         self.hold_playtime_s = hold_playtime_s

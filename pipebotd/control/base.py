@@ -44,8 +44,9 @@ class BasePose:
     psi_rad: float
 
 
-def base_pose_in_array(position_e: VecLike, yaw_e_rad: float, array_origin_e: VecLike,
-                       array_yaw_rad: float) -> BasePose:
+def base_pose_in_array(
+    position_e: VecLike, yaw_e_rad: float, array_origin_e: VecLike, array_yaw_rad: float
+) -> BasePose:
     """(x_B, y_B, ψ_B) in {P_i} from the body position in {E} (total station, see
     ``frames.body_position_from_prism``) and the autopilot's yaw (ENU, CCW from East)."""
     p = point_e_to_p(position_e, array_origin_e, array_yaw_rad)
@@ -112,7 +113,9 @@ class BaseGains:
     @classmethod
     def from_config(cls, control: BaseControl, robot: RobotGeometry) -> BaseGains:
         return cls(
-            kp=control.kp, ki=control.ki, kh=control.kh,
+            kp=control.kp,
+            ki=control.ki,
+            kh=control.kh,
             e_p_threshold_m=control.e_p_threshold_m,
             goal_tolerance_m=control.goal_tolerance_m,
             lateral_tolerance_m=control.lateral_tolerance_m,
@@ -131,8 +134,9 @@ class BaseGains:
 # --- Eq. 1–3 -----------------------------------------------------------------------------
 
 
-def tricycle_rates(pose: BasePose, v_m_s: float, gamma_rad: float, wheelbase_m: float
-                   ) -> tuple[float, float, float]:
+def tricycle_rates(
+    pose: BasePose, v_m_s: float, gamma_rad: float, wheelbase_m: float
+) -> tuple[float, float, float]:
     """(ẋ_B, ẏ_B, ψ̇_B) of Eq. 1–3."""
     psi_dot = v_m_s / wheelbase_m * math.tan(gamma_rad)  # Eq. 1
     x_dot = math.cos(gamma_rad) * math.cos(pose.psi_rad) * v_m_s  # Eq. 2
@@ -140,14 +144,18 @@ def tricycle_rates(pose: BasePose, v_m_s: float, gamma_rad: float, wheelbase_m: 
     return x_dot, y_dot, psi_dot
 
 
-def tricycle_step(pose: BasePose, v_m_s: float, gamma_rad: float, wheelbase_m: float,
-                  dt_s: float) -> BasePose:
+def tricycle_step(
+    pose: BasePose, v_m_s: float, gamma_rad: float, wheelbase_m: float, dt_s: float
+) -> BasePose:
     """Integrate Eq. 1–3 over dt with v, γ held (midpoint rule on ψ)."""
     psi_dot = v_m_s / wheelbase_m * math.tan(gamma_rad)
     psi_mid = pose.psi_rad + 0.5 * psi_dot * dt_s
     k = math.cos(gamma_rad) * v_m_s * dt_s
-    return BasePose(pose.x_m + k * math.cos(psi_mid), pose.y_m + k * math.sin(psi_mid),
-                    wrap_angle(pose.psi_rad + psi_dot * dt_s))
+    return BasePose(
+        pose.x_m + k * math.cos(psi_mid),
+        pose.y_m + k * math.sin(psi_mid),
+        wrap_angle(pose.psi_rad + psi_dot * dt_s),
+    )
 
 
 @dataclass
@@ -175,8 +183,10 @@ class TricycleModel:
         v_goal = max(-self.v_max_m_s, min(self.v_max_m_s, cmd.v_ref_m_s))
         g_goal = max(-self.gamma_max_rad, min(self.gamma_max_rad, cmd.gamma_ref_rad))
         self.v_m_s += (v_goal - self.v_m_s) * (1.0 - math.exp(-dt_s / self.speed_lag_s))
-        dg = max(-self.steer_rate_rad_s * dt_s, min(self.steer_rate_rad_s * dt_s,
-                                                     g_goal - self.gamma_rad))
+        dg = max(
+            -self.steer_rate_rad_s * dt_s,
+            min(self.steer_rate_rad_s * dt_s, g_goal - self.gamma_rad),
+        )
         self.gamma_rad += dg
         if not self.blocked:
             new = tricycle_step(self.pose, self.v_m_s, self.gamma_rad, self.wheelbase_m, dt_s)
@@ -227,8 +237,13 @@ class WaypointFollower:
     def reversing(self) -> bool:
         return self._reverse
 
-    def set_path(self, waypoints: Sequence[Waypoint], *, array_length_m: float | None = None,
-                 start: BasePose | None = None) -> None:
+    def set_path(
+        self,
+        waypoints: Sequence[Waypoint],
+        *,
+        array_length_m: float | None = None,
+        start: BasePose | None = None,
+    ) -> None:
         if not waypoints:
             raise ValueError("a path needs at least one waypoint")
         self._path = list(waypoints)
@@ -255,8 +270,15 @@ class WaypointFollower:
     def _reset_integral(self) -> None:
         self.integral = 0.0
 
-    def step(self, pose: BasePose | None, dt_s: float, *, fix_age_s: float = 0.0,
-             yaw_age_s: float = 0.0, at_array_end: bool = False) -> BaseCommand:
+    def step(
+        self,
+        pose: BasePose | None,
+        dt_s: float,
+        *,
+        fix_age_s: float = 0.0,
+        yaw_age_s: float = 0.0,
+        at_array_end: bool = False,
+    ) -> BaseCommand:
         """One control period: (v_ref, γ_ref) for the forward and steering servos."""
         g = self.gains
         if self.state is not FollowerState.TRACKING:

@@ -34,8 +34,9 @@ class CollisionTrip:
 
 
 class CollisionDetector:
-    def __init__(self, kinematics: ArmKinematics, threshold_m: float = 0.03,
-                 samples_to_trip: int = 2) -> None:
+    def __init__(
+        self, kinematics: ArmKinematics, threshold_m: float = 0.03, samples_to_trip: int = 2
+    ) -> None:
         if threshold_m <= 0 or samples_to_trip < 1:
             raise ValueError("threshold must be positive and samples_to_trip ≥ 1")
         self.kinematics = kinematics
@@ -85,7 +86,9 @@ class CollisionDetector:
         if reason is None:
             return None
         self.trip = CollisionTrip(
-            t_s, reason, eps,
+            t_s,
+            reason,
+            eps,
             (float(ref[0]), float(ref[1]), float(ref[2])),
             (float(meas[0]), float(meas[1]), float(meas[2])),
             overloaded,

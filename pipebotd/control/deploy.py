@@ -51,8 +51,9 @@ class DeployPoses:
         def pose(deg: dict[str, float]) -> ArmJoints:
             return ArmJoints.from_mapping({k: math.radians(v) for k, v in deg.items()})
 
-        return cls(rest=pose(cfg.rest_pose_deg), lifted=pose(cfg.lifted_pose_deg),
-                   through_gap=ArmJoints())
+        return cls(
+            rest=pose(cfg.rest_pose_deg), lifted=pose(cfg.lifted_pose_deg), through_gap=ArmJoints()
+        )
 
 
 def default_poses() -> DeployPoses:
@@ -93,8 +94,9 @@ def deploy_sequence(
     ]
 
 
-def retrieve_sequence(deployed: Sequence[Keyframe], start: ArmJoints | None = None
-                      ) -> list[Keyframe]:
+def retrieve_sequence(
+    deployed: Sequence[Keyframe], start: ArmJoints | None = None
+) -> list[Keyframe]:
     """The deploy keyframes backwards, each leg taking the time it took going out.
 
     ``start`` replaces the first keyframe (where the arm actually is, e.g. at the end
@@ -111,8 +113,10 @@ def retrieve_sequence(deployed: Sequence[Keyframe], start: ArmJoints | None = No
 
 def positioning(current: ArmJoints, gap_d0: float, duration_s: float = 3.0) -> list[Keyframe]:
     """The positioning mode alone: the guide to the gap, the arm as it is."""
-    return [Keyframe("current", current, 0.0),
-            Keyframe("position", _at_guide(current, gap_d0), duration_s)]
+    return [
+        Keyframe("current", current, 0.0),
+        Keyframe("position", _at_guide(current, gap_d0), duration_s),
+    ]
 
 
 class JointPath:
@@ -179,9 +183,12 @@ def check_guide_moves_lifted(
         prev = q
 
 
-def pipe_clearance_m(kinematics: ArmKinematics, q: ArmJoints,
-                     pipes_yz: Sequence[tuple[float, float, float]],
-                     link_radius_m: float = 0.0) -> float:
+def pipe_clearance_m(
+    kinematics: ArmKinematics,
+    q: ArmJoints,
+    pipes_yz: Sequence[tuple[float, float, float]],
+    link_radius_m: float = 0.0,
+) -> float:
     """Smallest distance between the arm's links and the pipes (negative: they cut in).
 
     Pipes run along X0 (X0 ∥ X_P), so each is a circle (y, z, radius) in the Y0Z0
@@ -193,13 +200,19 @@ def pipe_clearance_m(kinematics: ArmKinematics, q: ArmJoints,
     best = math.inf
     for y, z, r in pipes_yz:
         for a, b in ((s, e), (e, w)):
-            best = min(best, _segment_point_distance(
-                (float(a[1]), float(a[2])), (float(b[1]), float(b[2])), (y, z)) - r)
+            best = min(
+                best,
+                _segment_point_distance(
+                    (float(a[1]), float(a[2])), (float(b[1]), float(b[2])), (y, z)
+                )
+                - r,
+            )
     return best - link_radius_m
 
 
-def _segment_point_distance(a: tuple[float, float], b: tuple[float, float],
-                            c: tuple[float, float]) -> float:
+def _segment_point_distance(
+    a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]
+) -> float:
     abx, aby = b[0] - a[0], b[1] - a[1]
     n2 = abx * abx + aby * aby
     t = 0.0 if n2 < 1e-18 else max(0.0, min(1.0, ((c[0] - a[0]) * abx + (c[1] - a[1]) * aby) / n2))

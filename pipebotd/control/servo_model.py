@@ -222,8 +222,11 @@ class ArmServos:
         base = ServoParams()
         return cls(
             {
-                "shoulder_pitch": base, "shoulder_yaw": base, "elbow": base,
-                "wrist_roll": MICRO_SERVO, "wrist_pitch": MICRO_SERVO,
+                "shoulder_pitch": base,
+                "shoulder_yaw": base,
+                "elbow": base,
+                "wrist_roll": MICRO_SERVO,
+                "wrist_pitch": MICRO_SERVO,
                 "linear_guide": LINEAR_GUIDE,
             },
             initial,

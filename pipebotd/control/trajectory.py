@@ -48,8 +48,7 @@ class GoalTiming(StrEnum):
     END_OF_PROFILE = "end_of_profile"
 
 
-def playtime_for(timing: GoalTiming, period_s: float, quantum_s: float = HERKULEX_TICK_S
-                 ) -> float:
+def playtime_for(timing: GoalTiming, period_s: float, quantum_s: float = HERKULEX_TICK_S) -> float:
     """The playtime sent with every goal under ``timing`` (see the module docstring)."""
     if timing is GoalTiming.MIDPOINT:
         nominal = 2.0 * period_s
@@ -193,10 +192,17 @@ class TrajectoryGenerator:
             kinematics.check_limits(q)
             _check_speed(prev, q, period_s, max_speeds)
             prev = q
-            goals.append(ServoGoals(
-                k, t, q, playtime, kinematics.fk_joints(path.at(t)), kinematics.fk_joints(q),
-                k == n,
-            ))
+            goals.append(
+                ServoGoals(
+                    k,
+                    t,
+                    q,
+                    playtime,
+                    kinematics.fk_joints(path.at(t)),
+                    kinematics.fk_joints(q),
+                    k == n,
+                )
+            )
         return cls(kinematics, goals, period_s, timing)
 
     # -- running -----------------------------------------------------------------------
@@ -231,8 +237,9 @@ class TrajectoryGenerator:
         return np.asarray(self._goals[k].r_ref_0, dtype=float)
 
 
-def _check_speed(prev: ArmJoints | None, q: ArmJoints, period_s: float,
-                 max_speeds: Mapping[str, float] | None) -> None:
+def _check_speed(
+    prev: ArmJoints | None, q: ArmJoints, period_s: float, max_speeds: Mapping[str, float] | None
+) -> None:
     if prev is None or not max_speeds:
         return
     a, b = prev.as_dict(), q.as_dict()

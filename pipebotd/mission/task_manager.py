@@ -654,7 +654,7 @@ class MissionState:
     @property
     def current_phase(self) -> Phase | None:
         """The phase being run, or the next phase the program will run."""
-        for s in self.program[self.cursor:]:
+        for s in self.program[self.cursor :]:
             if isinstance(s, Phase):
                 return s
         return None
@@ -770,7 +770,9 @@ def _fix_lost_mode(state: MissionState) -> Mode:
     """For a fix lost while a step runs: a take-off or landing under way holds too."""
     s = state.current
     in_air_phase = isinstance(s, Phase) and s.kind in (
-        SegmentKind.TAKEOFF, SegmentKind.FLY, SegmentKind.LAND
+        SegmentKind.TAKEOFF,
+        SegmentKind.FLY,
+        SegmentKind.LAND,
     )
     return Mode.HOLD if state.facts.airborne or in_air_phase else Mode.ROLLERS_STOPPED
 
@@ -798,7 +800,11 @@ def _finish_program(state: MissionState, pre: tuple[Action, ...]) -> Result:
 
 def _to_pilot(state: MissionState, reason: str, pre: tuple[Action, ...] = ()) -> Result:
     state = replace(
-        state, mode=Mode.PILOT, reason=reason, epoch=state.epoch + 1, resume_mode=None,
+        state,
+        mode=Mode.PILOT,
+        reason=reason,
+        epoch=state.epoch + 1,
+        resume_mode=None,
         hold_reason=None,
     )
     return state, (
@@ -857,7 +863,12 @@ def _begin_abort(
     else:
         program = (Command.RETRACT_ARM, Command.DISARM) if retract else (Command.DISARM,)
     state = replace(
-        state, mode=Mode.ABORTING, program=program, cursor=0, reason=reason, resume_mode=None,
+        state,
+        mode=Mode.ABORTING,
+        program=program,
+        cursor=0,
+        reason=reason,
+        resume_mode=None,
         hold_reason=None,
     )
     return _enter_step(state, (*pre, *_stop_moving(state)))
@@ -871,13 +882,23 @@ def _return_phases(state: MissionState) -> tuple[Phase, ...]:
     cfg = state.config
     n = len(state.phases)
 
-    def phase(i: int, kind: SegmentKind, title: str, waypoints: list[tuple[float, float, float]],
-              timeout_s: float) -> Phase:
+    def phase(
+        i: int,
+        kind: SegmentKind,
+        title: str,
+        waypoints: list[tuple[float, float, float]],
+        timeout_s: float,
+    ) -> Phase:
         return Phase(
-            index=n + i, kind=kind, title=title,
+            index=n + i,
+            kind=kind,
+            title=title,
             segment=Segment(kind=kind, waypoints_e=waypoints),
-            checks=_checks(kind, cfg), waits_for=_WAITS_FOR[kind], timeout_s=timeout_s,
-            safe_exit=_SAFE_EXIT[kind], return_home=True,
+            checks=_checks(kind, cfg),
+            waits_for=_WAITS_FOR[kind],
+            timeout_s=timeout_s,
+            safe_exit=_SAFE_EXIT[kind],
+            return_home=True,
         )
 
     # The return flight goes straight to the point above home at the mission's
@@ -885,8 +906,13 @@ def _return_phases(state: MissionState) -> tuple[Phase, ...]:
     span = max((math.dist(a, above_home) for p in flies for a in p.segment.waypoints_e), default=0)
     return (
         phase(0, SegmentKind.TAKEOFF, "return: take-off", [], cfg.phase_timeout_s),
-        phase(1, SegmentKind.FLY, "return: go home", [above_home],
-              _timeout_s(SegmentKind.FLY, span, cfg)),
+        phase(
+            1,
+            SegmentKind.FLY,
+            "return: go home",
+            [above_home],
+            _timeout_s(SegmentKind.FLY, span, cfg),
+        ),
         phase(2, SegmentKind.LAND, "return: land at home", [home], cfg.phase_timeout_s),
     )
 
@@ -902,8 +928,13 @@ def _begin_return(state: MissionState, reason: str, pre: tuple[Action, ...] = ()
     else:
         program = (Command.RETRACT_ARM, Command.ARM, takeoff, fly, land, Command.DISARM)
     state = replace(
-        state, mode=Mode.RETURNING, program=program, cursor=0, reason=f"returned home: {reason}",
-        resume_mode=None, hold_reason=None,
+        state,
+        mode=Mode.RETURNING,
+        program=program,
+        cursor=0,
+        reason=f"returned home: {reason}",
+        resume_mode=None,
+        hold_reason=None,
     )
     return _enter_step(state, (*pre, *_stop_moving(state)))
 
@@ -948,7 +979,7 @@ def _arm_fault(state: MissionState, reason: str, pre: tuple[Action, ...] = ()) -
     program = state.program
     skipped = state.skipped_inspections
     if isinstance(s, Phase) and s.kind is SegmentKind.INSPECT:
-        program = (*program[:c], Command.RETRACT_ARM, *program[c + 1:])
+        program = (*program[:c], Command.RETRACT_ARM, *program[c + 1 :])
         skipped = (*skipped, s.index)
     elif s is not Command.RETRACT_ARM:
         program = (*program[:c], Command.RETRACT_ARM, *program[c:])
@@ -958,8 +989,9 @@ def _arm_fault(state: MissionState, reason: str, pre: tuple[Action, ...] = ()) -
     return _enter_step(state, pre)
 
 
-def _step_matches(state: MissionState, event: PhaseDone | PhaseFailed | CommandDone |
-                  CommandFailed) -> bool:
+def _step_matches(
+    state: MissionState, event: PhaseDone | PhaseFailed | CommandDone | CommandFailed
+) -> bool:
     if state.mode not in ACTIVE_MODES or event.epoch != state.epoch:
         return False
     s = state.current
@@ -972,8 +1004,9 @@ def _update_facts(state: MissionState, event: Event) -> MissionState:
     f = state.facts
     match event:
         case VehicleReport(armed=armed, airborne=airborne):
-            f = replace(f, armed=armed, airborne=airborne,
-                        on_array=None if airborne else f.on_array)
+            f = replace(
+                f, armed=armed, airborne=airborne, on_array=None if airborne else f.on_array
+            )
         case LinkLost():
             f = replace(f, link_ok=False)
         case LinkRestored():
@@ -1101,7 +1134,8 @@ def _on_arm_event(state: MissionState, event: Event) -> Result:
             raise AssertionError(event)
     state = _fault(state, text)
     if state.mode in (Mode.RETURNING, Mode.ABORTING) or state.resume_mode in (
-        Mode.RETURNING, Mode.ABORTING
+        Mode.RETURNING,
+        Mode.ABORTING,
     ):
         return state, (StopArm(),)  # the safety program retracts (or has retracted) the arm
     return _arm_fault(state, text)
@@ -1110,7 +1144,8 @@ def _on_arm_event(state: MissionState, event: Event) -> Result:
 def _on_low_battery(state: MissionState, event: Event) -> Result:
     assert isinstance(event, LowBattery)
     if state.mode in (Mode.RETURNING, Mode.ABORTING) or state.resume_mode in (
-        Mode.RETURNING, Mode.ABORTING
+        Mode.RETURNING,
+        Mode.ABORTING,
     ):
         return state, ()
     text = f"low battery ({event.fraction:.0%})"
@@ -1257,8 +1292,11 @@ def progress(state: MissionState) -> Progress:
 def describe(state: MissionState) -> str:
     """One line, e.g. ``RUNNING phase 3/13 roll to ip1 on array-1: waiting for …``."""
     p = progress(state)
-    where = f" phase {p.phase_index + 1}/{p.phase_count} {p.title}" if p.phase_index is not None \
-        and p.phase_index < p.phase_count else (f" {p.title}" if p.title else "")
+    where = (
+        f" phase {p.phase_index + 1}/{p.phase_count} {p.title}"
+        if p.phase_index is not None and p.phase_index < p.phase_count
+        else (f" {p.title}" if p.title else "")
+    )
     text = f"{p.mode.value}{where}"
     if p.waiting_for:
         text += f": waiting for {p.waiting_for}"

@@ -39,31 +39,38 @@ def call(path: Path, request: dict[str, Any], timeout_s: float = 10.0) -> dict[s
         try:
             sock.connect(str(path))
         except (FileNotFoundError, ConnectionRefusedError) as exc:
-            raise CtlError(f"pipebotd is not running (nothing listening on {path})",
-                           EXIT_NOT_RUNNING) from exc
+            raise CtlError(
+                f"pipebotd is not running (nothing listening on {path})", EXIT_NOT_RUNNING
+            ) from exc
         except PermissionError as exc:
-            raise CtlError(f"permission denied on {path}: are you in the daemon's group "
-                           "(pipebot)?", EXIT_PERMISSION) from exc
+            raise CtlError(
+                f"permission denied on {path}: are you in the daemon's group (pipebot)?",
+                EXIT_PERMISSION,
+            ) from exc
         except TimeoutError as exc:
-            raise CtlError(f"pipebotd did not accept the connection within {timeout_s:g} s",
-                           EXIT_NO_ANSWER) from exc
+            raise CtlError(
+                f"pipebotd did not accept the connection within {timeout_s:g} s", EXIT_NO_ANSWER
+            ) from exc
         except OSError as exc:
-            raise CtlError(f"cannot connect to {path}: {exc.strerror or exc}",
-                           EXIT_NOT_RUNNING) from exc
+            raise CtlError(
+                f"cannot connect to {path}: {exc.strerror or exc}", EXIT_NOT_RUNNING
+            ) from exc
         try:
             sock.sendall(encode(request))
             buf = b""
             while not buf.endswith(b"\n"):
                 chunk = sock.recv(65536)
                 if not chunk:
-                    raise CtlError("pipebotd closed the connection without answering",
-                                   EXIT_NO_ANSWER)
+                    raise CtlError(
+                        "pipebotd closed the connection without answering", EXIT_NO_ANSWER
+                    )
                 buf += chunk
                 if len(buf) > 16 * MAX_LINE_BYTES:
                     raise CtlError("pipebotd's reply is too long", EXIT_NO_ANSWER)
         except TimeoutError as exc:
-            raise CtlError(f"pipebotd did not answer within {timeout_s:g} s", EXIT_NO_ANSWER) \
-                from exc
+            raise CtlError(
+                f"pipebotd did not answer within {timeout_s:g} s", EXIT_NO_ANSWER
+            ) from exc
         except (ConnectionError, BrokenPipeError) as exc:
             raise CtlError(f"connection to pipebotd lost: {exc}", EXIT_NO_ANSWER) from exc
     try:
@@ -79,8 +86,9 @@ def format_status(status: OperatorStatus) -> str:
     rows: list[tuple[str, str]] = [("mode", status.mode)]
     if status.phase_index is not None:
         if status.phase_index < status.phase_count:
-            rows.append(("phase", f"{status.phase_index + 1}/{status.phase_count} "
-                                  f"{status.phase_title}"))
+            rows.append(
+                ("phase", f"{status.phase_index + 1}/{status.phase_count} {status.phase_title}")
+            )
         else:
             rows.append(("phase", status.phase_title))
     if status.waiting_for:
@@ -106,8 +114,14 @@ def format_status(status: OperatorStatus) -> str:
     else:
         rows.append(("battery", "unknown"))
     if status.armed is not None:
-        rows.append(("vehicle", ("armed" if status.armed else "disarmed") + ", " +
-                     ("airborne" if status.airborne else "on the ground")))
+        rows.append(
+            (
+                "vehicle",
+                ("armed" if status.armed else "disarmed")
+                + ", "
+                + ("airborne" if status.airborne else "on the ground"),
+            )
+        )
     rows.append(("faults", "none" if not status.faults else status.faults[0]))
     rows += [("", f) for f in status.faults[1:]]
     return "\n".join(f"{k:<9} {v}" for k, v in rows)
@@ -115,8 +129,12 @@ def format_status(status: OperatorStatus) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pipebotctl", description="Control a running pipebotd.")
-    p.add_argument("--socket", type=Path, default=DEFAULT_SOCKET,
-                   help=f"the daemon's operator socket (default {DEFAULT_SOCKET})")
+    p.add_argument(
+        "--socket",
+        type=Path,
+        default=DEFAULT_SOCKET,
+        help=f"the daemon's operator socket (default {DEFAULT_SOCKET})",
+    )
     p.add_argument("--json", action="store_true", help="print the raw JSON reply")
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a reply")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

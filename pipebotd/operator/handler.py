@@ -46,8 +46,9 @@ class TaskManagerHandler:
     def __init__(self, control: MissionControl) -> None:
         self.control = control
 
-    def _submit(self, event: OperatorPause | OperatorResume | OperatorAbort
-                | OperatorReturnHome) -> str:
+    def _submit(
+        self, event: OperatorPause | OperatorResume | OperatorAbort | OperatorReturnHome
+    ) -> str:
         actions = self.control.submit(event)
         for a in actions:
             if isinstance(a, Rejected):

@@ -154,8 +154,9 @@ class OperatorServer:
         except OSError:
             await self.close()
             raise
-        log.info("operator socket listening", path=str(self.path), group=self.group,
-                 mode=oct(self.mode))
+        log.info(
+            "operator socket listening", path=str(self.path), group=self.group, mode=oct(self.mode)
+        )
 
     async def close(self) -> None:
         self._closing = True
@@ -173,7 +174,9 @@ class OperatorServer:
         return self
 
     async def __aexit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
         await self.close()
@@ -185,16 +188,21 @@ class OperatorServer:
 
     # ----------------------------------------------------------------- connections
 
-    async def _serve_client(self, reader: asyncio.StreamReader,
-                            writer: asyncio.StreamWriter) -> None:
+    async def _serve_client(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
         task = asyncio.current_task()
         assert task is not None
         conn = next(self._ids)
         if len(self._connections) >= self.max_connections:
             self.refused_connections += 1
             with contextlib.suppress(ConnectionError, BrokenPipeError):
-                await self._reply(writer, conn, None, {"id": None, "ok": False,
-                                                       "error": "too many operator connections"})
+                await self._reply(
+                    writer,
+                    conn,
+                    None,
+                    {"id": None, "ok": False, "error": "too many operator connections"},
+                )
             await self._close_writer(writer)
             return
         self._connections.add(task)
@@ -207,20 +215,32 @@ class OperatorServer:
                 except TimeoutError:
                     return  # an idle client must not hold one of the few slots for ever
                 except (ValueError, asyncio.LimitOverrunError):
-                    self._record("operator/request", OperatorRequestRecord(
-                        connection=conn, peer_uid=uid, line=f"<over {MAX_LINE_BYTES} bytes>"))
-                    await self._reply(writer, conn, None, {
-                        "id": None, "ok": False,
-                        "error": f"malformed request: line longer than {MAX_LINE_BYTES} bytes",
-                    })
+                    self._record(
+                        "operator/request",
+                        OperatorRequestRecord(
+                            connection=conn, peer_uid=uid, line=f"<over {MAX_LINE_BYTES} bytes>"
+                        ),
+                    )
+                    await self._reply(
+                        writer,
+                        conn,
+                        None,
+                        {
+                            "id": None,
+                            "ok": False,
+                            "error": f"malformed request: line longer than {MAX_LINE_BYTES} bytes",
+                        },
+                    )
                     return
                 if not line:
                     return
                 text = line.decode("utf-8", errors="replace").rstrip("\r\n")
                 if not text.strip():
                     continue
-                self._record("operator/request",
-                            OperatorRequestRecord(connection=conn, peer_uid=uid, line=text))
+                self._record(
+                    "operator/request",
+                    OperatorRequestRecord(connection=conn, peer_uid=uid, line=text),
+                )
                 name, reply = await self._answer(line)
                 await self._reply(writer, conn, name, reply)
         except (ConnectionError, BrokenPipeError):
@@ -247,15 +267,23 @@ class OperatorServer:
         with contextlib.suppress(ConnectionError, BrokenPipeError):
             await writer.wait_closed()
 
-    async def _reply(self, writer: asyncio.StreamWriter, conn: int, name: str | None,
-                     reply: dict[str, Any]) -> None:
+    async def _reply(
+        self, writer: asyncio.StreamWriter, conn: int, name: str | None, reply: dict[str, Any]
+    ) -> None:
         try:
             data = encode(reply)
         except (TypeError, ValueError) as exc:
             reply = {"id": None, "ok": False, "error": f"internal error: reply not JSON: {exc}"}
             data = encode(reply)
-        self._record("operator/reply", OperatorReplyRecord(
-            connection=conn, request=name, ok=bool(reply.get("ok")), reply=data.decode().rstrip()))
+        self._record(
+            "operator/reply",
+            OperatorReplyRecord(
+                connection=conn,
+                request=name,
+                ok=bool(reply.get("ok")),
+                reply=data.decode().rstrip(),
+            ),
+        )
         writer.write(data)
         await writer.drain()
 
@@ -274,14 +302,19 @@ class OperatorServer:
             return req.request, {"id": req.id, "ok": False, "error": str(exc)}
         except TimeoutError:
             self.errors += 1
-            return req.request, {"id": req.id, "ok": False,
-                                 "error": f"{req.request}: no answer within "
-                                          f"{self.request_timeout_s:g} s"}
+            return req.request, {
+                "id": req.id,
+                "ok": False,
+                "error": f"{req.request}: no answer within {self.request_timeout_s:g} s",
+            }
         except Exception as exc:  # a handler bug must not take the socket down
             self.errors += 1
             log.exception("operator handler failed", request=req.request)
-            return req.request, {"id": req.id, "ok": False,
-                                 "error": f"internal error: {type(exc).__name__}: {exc}"}
+            return req.request, {
+                "id": req.id,
+                "ok": False,
+                "error": f"internal error: {type(exc).__name__}: {exc}",
+            }
         return req.request, {"id": req.id, "ok": True, "result": result}
 
     async def _dispatch(self, req: Request) -> dict[str, Any]:

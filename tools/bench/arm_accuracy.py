@@ -56,9 +56,16 @@ class Result:
     tcp_acc_rms: float
 
 
-def track(kin: ArmKinematics, path: CartesianPath, d0: float, timing: GoalTiming, blend: bool,
-          window: tuple[float, float], circle: CircleTrajectory | None = None,
-          time_constant_s: float | None = None) -> Result:
+def track(
+    kin: ArmKinematics,
+    path: CartesianPath,
+    d0: float,
+    timing: GoalTiming,
+    blend: bool,
+    window: tuple[float, float],
+    circle: CircleTrajectory | None = None,
+    time_constant_s: float | None = None,
+) -> Result:
     q0 = kin.ik_joints(path.position(0.0), d0)
     gen = TrajectoryGenerator.cartesian(kin, path, d0, seed=q0, timing=timing)
     servos = ArmServos.herkulex_arm(q0.as_dict())
@@ -102,27 +109,37 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radius", type=float, default=0.2, help="circle amplitude A (m)")
     ap.add_argument("--period", type=float, default=6.0, help="circle period T (s)")
-    ap.add_argument("--centre", type=float, nargs=3, default=[0.25, 0.0, -0.2],
-                    help="circle centre in {0} (m); the circle lies in the Y0Z0 plane")
+    ap.add_argument(
+        "--centre",
+        type=float,
+        nargs=3,
+        default=[0.25, 0.0, -0.2],
+        help="circle centre in {0} (m); the circle lies in the Y0Z0 plane",
+    )
     args = ap.parse_args()
 
     cfg = ArmControl()
     kin = ArmKinematics(ArmGeometry.from_config(cfg))
     length = kin.geometry.length_m
     centre = (float(args.centre[0]), float(args.centre[1]), float(args.centre[2]))
-    circle = CircleTrajectory(centre_0=centre, radius_m=args.radius, period_s=args.period,
-                              turns=2.0)
+    circle = CircleTrajectory(
+        centre_0=centre, radius_m=args.radius, period_s=args.period, turns=2.0
+    )
     d0 = 0.15
     contour = PipeContour.from_config(cfg, gap_y0=float(kin.shoulder_0(d0)[1]))
 
     print("arm_accuracy — against the SERVO MODEL (pipebotd/control/servo_model.py),")
     print("               not the servo emulators (emulator-in-loop once the drivers land)")
-    print(f"arm L = {1000 * length:.0f} mm (upper arm {1000 * cfg.upper_arm_m:.0f} + forearm "
-          f"{1000 * cfg.forearm_m:.0f}); loop {cfg.rate_hz:.0f} Hz; servo model at "
-          f"{cfg.rate_hz * SUBSTEPS:.0f} Hz")
+    print(
+        f"arm L = {1000 * length:.0f} mm (upper arm {1000 * cfg.upper_arm_m:.0f} + forearm "
+        f"{1000 * cfg.forearm_m:.0f}); loop {cfg.rate_hz:.0f} Hz; servo model at "
+        f"{cfg.rate_hz * SUBSTEPS:.0f} Hz"
+    )
     for timing in GoalTiming:
-        print(f"  {timing.value:>15}: playtime {1000 * playtime_for(timing, 0.02):.1f} ms, "
-              f"goal = reference at t + playtime")
+        print(
+            f"  {timing.value:>15}: playtime {1000 * playtime_for(timing, 0.02):.1f} ms, "
+            f"goal = reference at t + playtime"
+        )
     print()
 
     t0 = time.perf_counter()
@@ -131,62 +148,96 @@ def main() -> int:
     window_contour = (0.0, contour.duration_s)
     for blend in (True, False):
         for timing in GoalTiming:
-            rows[("circle", blend, timing)] = track(kin, circle, 0.0, timing, blend,
-                                                    window_circle, circle=circle)
-            rows[("contour", blend, timing)] = track(kin, contour, d0, timing, blend,
-                                                     window_contour)
-    sweep = {tau: track(kin, circle, 0.0, GoalTiming.MIDPOINT, True, window_circle,
-                        circle=circle, time_constant_s=tau)
-             for tau in (0.03, 0.06, 0.09, 0.12)}
+            rows[("circle", blend, timing)] = track(
+                kin, circle, 0.0, timing, blend, window_circle, circle=circle
+            )
+            rows[("contour", blend, timing)] = track(
+                kin, contour, d0, timing, blend, window_contour
+            )
+    sweep = {
+        tau: track(
+            kin,
+            circle,
+            0.0,
+            GoalTiming.MIDPOINT,
+            True,
+            window_circle,
+            circle=circle,
+            time_constant_s=tau,
+        )
+        for tau in (0.03, 0.06, 0.09, 0.12)
+    }
     wall = time.perf_counter() - t0
 
-    print(f"Table 4 — circle A = {1000 * args.radius:.0f} mm, T = {args.period:g} s, "
-          "second turn (AT = max deviation)")
-    hdr = (f"{'servo model':>22} {'goal timing':>15} {'AT time':>8} {'ρ_AT':>6} "
-           f"{'AT path':>8} {'ρ_AT':>6} {'rms':>6} {'q̈ rms':>7} {'q̈ peak':>7} {'ẍ rms':>7}")
+    print(
+        f"Table 4 — circle A = {1000 * args.radius:.0f} mm, T = {args.period:g} s, "
+        "second turn (AT = max deviation)"
+    )
+    hdr = (
+        f"{'servo model':>22} {'goal timing':>15} {'AT time':>8} {'ρ_AT':>6} "
+        f"{'AT path':>8} {'ρ_AT':>6} {'rms':>6} {'q̈ rms':>7} {'q̈ peak':>7} {'ẍ rms':>7}"
+    )
     print(hdr)
     print(f"{'paper (Table 4)':>22} {'—':>15} {PAPER_AT_MM:8.1f} {PAPER_RHO_AT:6.3f}")
     for blend in (True, False):
         label = "blend (default)" if blend else "restart at rest"
         for timing in GoalTiming:
             r = rows[("circle", blend, timing)]
-            print(f"{label:>22} {timing.value:>15} {r.max_time_mm:8.1f} "
-                  f"{r.max_time_mm / 1000 / length:6.3f} {r.max_path_mm:8.1f} "
-                  f"{r.max_path_mm / 1000 / length:6.3f} {r.rms_time_mm:6.1f} "
-                  f"{r.joint_acc_rms:7.1f} {r.joint_acc_peak:7.0f} {r.tcp_acc_rms:7.2f}")
+            print(
+                f"{label:>22} {timing.value:>15} {r.max_time_mm:8.1f} "
+                f"{r.max_time_mm / 1000 / length:6.3f} {r.max_path_mm:8.1f} "
+                f"{r.max_path_mm / 1000 / length:6.3f} {r.rms_time_mm:6.1f} "
+                f"{r.joint_acc_rms:7.1f} {r.joint_acc_peak:7.0f} {r.tcp_acc_rms:7.2f}"
+            )
     print("  (mm; q̈ joint acceleration rad/s², ẍ TCP acceleration m/s²)")
     print()
-    print(f"Contour (Eq. 13–15): S {contour.s_pipe_m} m, A {contour.amplitude_m} m, "
-          f"T_A/T_B/T_C {contour.t_a_s:g}/{contour.t_b_s:g}/{contour.t_c_s:g} s, d0 {d0} m")
-    print(f"{'servo model':>22} {'goal timing':>15} {'max':>8} {'rms':>6} {'q̈ rms':>7} "
-          f"{'q̈ peak':>7} {'ẍ rms':>7}")
+    print(
+        f"Contour (Eq. 13–15): S {contour.s_pipe_m} m, A {contour.amplitude_m} m, "
+        f"T_A/T_B/T_C {contour.t_a_s:g}/{contour.t_b_s:g}/{contour.t_c_s:g} s, d0 {d0} m"
+    )
+    print(
+        f"{'servo model':>22} {'goal timing':>15} {'max':>8} {'rms':>6} {'q̈ rms':>7} "
+        f"{'q̈ peak':>7} {'ẍ rms':>7}"
+    )
     for blend in (True, False):
         label = "blend (default)" if blend else "restart at rest"
         for timing in GoalTiming:
             r = rows[("contour", blend, timing)]
-            print(f"{label:>22} {timing.value:>15} {r.max_time_mm:8.1f} {r.rms_time_mm:6.1f} "
-                  f"{r.joint_acc_rms:7.1f} {r.joint_acc_peak:7.0f} {r.tcp_acc_rms:7.2f}")
+            print(
+                f"{label:>22} {timing.value:>15} {r.max_time_mm:8.1f} {r.rms_time_mm:6.1f} "
+                f"{r.joint_acc_rms:7.1f} {r.joint_acc_peak:7.0f} {r.tcp_acc_rms:7.2f}"
+            )
     print()
     mid = rows[("circle", True, GoalTiming.MIDPOINT)]
     end = rows[("circle", True, GoalTiming.END_OF_PROFILE)]
     cmid = rows[("contour", True, GoalTiming.MIDPOINT)]
     cend = rows[("contour", True, GoalTiming.END_OF_PROFILE)]
     print("What the midpoint rule is worth (default servo model; baseline / midpoint):")
-    print(f"  circle  AT          {end.max_time_mm / mid.max_time_mm:5.2f}×   "
-          f"joint accel rms {end.joint_acc_rms / mid.joint_acc_rms:5.1f}×   "
-          f"TCP accel rms {end.tcp_acc_rms / mid.tcp_acc_rms:5.1f}×")
-    print(f"  contour max error   {cend.max_time_mm / cmid.max_time_mm:5.2f}×   "
-          f"joint accel rms {cend.joint_acc_rms / cmid.joint_acc_rms:5.1f}×   "
-          f"TCP accel rms {cend.tcp_acc_rms / cmid.tcp_acc_rms:5.1f}×")
-    print(f"  model AT vs paper: {mid.max_time_mm:.1f} mm vs {PAPER_AT_MM:.0f} mm "
-          f"(ratio {mid.max_time_mm / PAPER_AT_MM:.2f}); the model has no backlash, link "
-          "compliance or gravity load")
-    print("  AT vs the servo lag τ (midpoint rule): " + ", ".join(
-        f"τ {1000 * tau:.0f} ms → {r.max_time_mm:.1f} mm" for tau, r in sweep.items()))
+    print(
+        f"  circle  AT          {end.max_time_mm / mid.max_time_mm:5.2f}×   "
+        f"joint accel rms {end.joint_acc_rms / mid.joint_acc_rms:5.1f}×   "
+        f"TCP accel rms {end.tcp_acc_rms / mid.tcp_acc_rms:5.1f}×"
+    )
+    print(
+        f"  contour max error   {cend.max_time_mm / cmid.max_time_mm:5.2f}×   "
+        f"joint accel rms {cend.joint_acc_rms / cmid.joint_acc_rms:5.1f}×   "
+        f"TCP accel rms {cend.tcp_acc_rms / cmid.tcp_acc_rms:5.1f}×"
+    )
+    print(
+        f"  model AT vs paper: {mid.max_time_mm:.1f} mm vs {PAPER_AT_MM:.0f} mm "
+        f"(ratio {mid.max_time_mm / PAPER_AT_MM:.2f}); the model has no backlash, link "
+        "compliance or gravity load"
+    )
+    print(
+        "  AT vs the servo lag τ (midpoint rule): "
+        + ", ".join(f"τ {1000 * tau:.0f} ms → {r.max_time_mm:.1f} mm" for tau, r in sweep.items())
+    )
     gy = float(kin.shoulder_0(d0)[1])
     half_pitch = contour.s_pipe_m / 2 + contour.amplitude_m
-    pipes = [(gy + half_pitch, contour.z0, contour.amplitude_m),
-             (gy - half_pitch, contour.z0, contour.amplitude_m)]
+    pipes = [
+        (gy + half_pitch, contour.z0, contour.amplitude_m),
+        (gy - half_pitch, contour.z0, contour.amplitude_m),
+    ]
     q = kin.ik_joints(contour.position(0.0), d0)
     clear = []
     for t_s, p in contour.samples(0.02):
@@ -194,9 +245,11 @@ def main() -> int:
         clear.append((pipe_clearance_m(kin, q, pipes), t_s))
     worst, when = min(clear)
     cut = sum(1 for c, _ in clear if c < -1e-6) / len(clear)
-    print(f"link–pipe clearance along the contour (TCP = wrist centre on the surface): "
-          f"min {1000 * worst:.0f} mm at t = {when:.2f} s; forearm inside a pipe for "
-          f"{100 * cut:.0f}% of the samples")
+    print(
+        f"link–pipe clearance along the contour (TCP = wrist centre on the surface): "
+        f"min {1000 * worst:.0f} mm at t = {when:.2f} s; forearm inside a pipe for "
+        f"{100 * cut:.0f}% of the samples"
+    )
     print(f"wall time {wall:.1f} s")
     if not math.isfinite(mid.max_time_mm):
         return 1

@@ -164,8 +164,13 @@ async def main(seconds: float) -> None:
     world = World(load_scenario(ROOT / "config/scenarios/paper-two-arrays.toml"))
     world.vehicle.contact = "air"
     req = GeoComRequest(Rpc.TMC_GetCoordinate, ("100", "1"), 1234).to_bytes()
-    rep = GeoComReply(0, Coordinate(-3.000266, 20.00035, -1.480249, 123456, -3.000266,
-                                    20.00035, -1.480249, 123456).values(), 1234).to_bytes()
+    rep = GeoComReply(
+        0,
+        Coordinate(
+            -3.000266, 20.00035, -1.480249, 123456, -3.000266, 20.00035, -1.480249, 123456
+        ).values(),
+        1234,
+    ).to_bytes()
     drive = Frame(1, Drive(100, 0)).to_bytes()
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
@@ -184,11 +189,14 @@ async def main(seconds: float) -> None:
     print(line("fix latency: reply received → fix published", lat50, b_geo))
     print(f"  poll rate at poll_hz=50: {rate50:6.1f} Hz reached ({good50} good fixes)")
     period_us = 1e6 / rate_max
-    print(f"  poll rate unthrottled:   {rate_max:6.1f} Hz reached  "
-          f"(exchange period {period_us:.0f} µs = ×{period_us / b_geo:.1f} echo baseline)")
+    print(
+        f"  poll rate unthrottled:   {rate_max:6.1f} Hz reached  "
+        f"(exchange period {period_us:.0f} µs = ×{period_us / b_geo:.1f} echo baseline)"
+    )
     exch = len(req) + len(rep)
-    print(f"  wire-time bound at {BAUD} baud: {exch} B per exchange → "
-          f"{1e6 / wire_us(exch):5.1f} Hz")
+    print(
+        f"  wire-time bound at {BAUD} baud: {exch} B per exchange → {1e6 / wire_us(exch):5.1f} Hz"
+    )
     print("rolling base")
     print(line("command → ACK round trip", acks, b_base))
     print(line("command → telemetry echoing its seq (50 Hz)", trips, b_base))

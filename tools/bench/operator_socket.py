@@ -31,12 +31,14 @@ N = 2000
 class Handler:
     def __init__(self) -> None:
         cfg = tm.TaskConfig()
-        self.state, _ = tm.step(tm.initial_state(tm.build_phases(inspection_plan(2), cfg), cfg),
-                                tm.Start())
+        self.state, _ = tm.step(
+            tm.initial_state(tm.build_phases(inspection_plan(2), cfg), cfg), tm.Start()
+        )
 
     async def status(self) -> OperatorStatus:
-        return mission_status(self.state, position_e=(1.0, 2.0, 3.0), fix_quality="fine",
-                              battery_fraction=0.8)
+        return mission_status(
+            self.state, position_e=(1.0, 2.0, 3.0), fix_quality="fine", battery_fraction=0.8
+        )
 
     async def pause(self) -> str:
         return "ok"
@@ -91,8 +93,10 @@ async def main() -> None:
 
     print(f"raw echo        : {fmt(base)}")
     print(f"operator status : {fmt(op)}")
-    print(f"ratio (p50)     : {statistics.median(op) / statistics.median(base):.1f}x "
-          f"over {N} round trips")
+    print(
+        f"ratio (p50)     : {statistics.median(op) / statistics.median(base):.1f}x "
+        f"over {N} round trips"
+    )
 
 
 if __name__ == "__main__":

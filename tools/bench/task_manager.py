@@ -35,8 +35,9 @@ def mission_events(phases: tuple[tm.Phase, ...], cfg: tm.TaskConfig) -> tuple[in
         if isinstance(a, tm.StartPhase):
             ev = tm.PhaseDone(a.phase.index, a.epoch)
             if a.phase.kind in (SegmentKind.TAKEOFF, SegmentKind.LAND):
-                state, out = tm.step(state, tm.VehicleReport(True, a.phase.kind
-                                                              is SegmentKind.TAKEOFF))
+                state, out = tm.step(
+                    state, tm.VehicleReport(True, a.phase.kind is SegmentKind.TAKEOFF)
+                )
                 steps += 1
                 pending += out
         elif isinstance(a, tm.Arm | tm.Disarm | tm.RetractArm | tm.LandNow):
@@ -63,8 +64,10 @@ def main() -> None:
         best = min((mission_events(phases, cfg) for _ in range(200)), key=lambda r: r[1])
         steps, dt = best
         base = min(baseline(steps, tm.initial_state(phases, cfg)) for _ in range(200))
-        print(f"{len(phases):3d} phases: {steps} steps, step() {dt / steps * 1e6:6.1f} µs/step, "
-              f"baseline replace() {base / steps * 1e6:5.1f} µs/step, ratio {dt / base:4.1f}x")
+        print(
+            f"{len(phases):3d} phases: {steps} steps, step() {dt / steps * 1e6:6.1f} µs/step, "
+            f"baseline replace() {base / steps * 1e6:5.1f} µs/step, ratio {dt / base:4.1f}x"
+        )
 
 
 if __name__ == "__main__":
