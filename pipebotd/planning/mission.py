@@ -1,0 +1,376 @@
+"""A whole mission: home → each inspection point in turn → home, as typed segments.
+
+Conventions of the plan (what the task manager executes):
+
+- Every waypoint is the position in {E} of the robot's reference point, its
+  centre of mass. Standing on an array, the centre of mass is
+  ``robot_landed_height_m`` above the pipes' top centre-line; standing at home,
+  the same height above ``home_e``. Roll segments also carry their waypoints in
+  the array's frame {P_i} (so their z is ``robot_landed_height_m`` plus the rise
+  of a sloped array).
+- Each inspection point is served by one sub-path, whose segments are
+  ``[ROLL] TAKEOFF FLY LAND ROLL INSPECT`` (the leading ROLL only when the robot
+  first rolls to a better take-off node; the FLY and the last ROLL may be a
+  single waypoint of zero length when the climb reaches the descent directly or
+  the landing node is the point itself). A point on the same array as the
+  previous one, or on one connected to it in Γ, is reached by ``ROLL INSPECT``.
+  The mission ends with ``[ROLL] TAKEOFF FLY LAND`` back onto the ground at home.
+  For the paper's two arrays this is the 13 phases of §V-A (plus a ROLL before a
+  take-off where the optimum rolls to it).
+- A TAKEOFF is the branch from the standing node to the first air node, a LAND
+  the branch from the last air node down onto the standing node; both lie
+  inside the cone of Eq. 23 and are costed as flying (Eq. 25).
+- Costs are energies: Eq. 25 with e_roll = ``planner.e_roll_j_per_m`` (J/m) and
+  e_fly = e_roll · ``planner.e_fly_over_e_roll``; ``Plan.cost == Plan.energy_j``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from pipebotd.config.scenario import Scenario
+from pipebotd.planning.lattice import (
+    AIR,
+    GROUND,
+    PIPE,
+    ROBOT_LANDED_HEIGHT_M,
+    HybridLattice,
+    build_lattice,
+)
+from pipebotd.planning.plan import Plan, Segment, SegmentKind
+from pipebotd.planning.pphr import run_pphr
+from pipebotd.planning.search import exact_path
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+Mode = Literal["exact", "pphr"]
+
+
+class PlanningError(Exception):
+    """No plan exists (or none was found). ``point`` names the inspection point at fault."""
+
+    def __init__(self, message: str, point: str | None = None) -> None:
+        super().__init__(message)
+        self.point = point
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One sub-path of the mission: from a standing node to the next goal."""
+
+    source: int
+    goal: int
+    source_name: str
+    goal_name: str
+    inspection_point: str | None
+
+
+def mission_legs(lattice: HybridLattice) -> list[Leg]:
+    sc = lattice.scenario
+    names = ["home", *[p.name for p in sc.inspection_points], "home"]
+    nodes = [lattice.home, *[lattice.inspection_nodes[p.name] for p in sc.inspection_points]]
+    nodes.append(lattice.home)
+    last = len(nodes) - 1
+    return [
+        Leg(nodes[i], nodes[i + 1], names[i], names[i + 1], names[i + 1] if i + 1 < last else None)
+        for i in range(last)
+    ]
+
+
+def edge_cost(lattice: HybridLattice, u: int, v: int) -> float:
+    """Eq. 25 for one branch: rolling when both ends stand on pipes, flying otherwise."""
+    d = float(np.linalg.norm(lattice.pos[v] - lattice.pos[u]))
+    rolling = lattice.kind[u] == PIPE and lattice.kind[v] == PIPE
+    return d * (lattice.e_roll if rolling else lattice.e_fly)
+
+
+def path_cost(lattice: HybridLattice, path: list[int]) -> float:
+    return sum(edge_cost(lattice, a, b) for a, b in itertools.pairwise(path))
+
+
+def smooth_path(lattice: HybridLattice, path: list[int]) -> list[int]:
+    """Drop the non-essential aerial nodes (§IV-D); pipe and ground nodes are all kept.
+
+    Among the sub-sequences of the path that keep every standing node, the one
+    of least Eq. 25 cost whose shortcuts are feasible branches (collision-free,
+    inside the cone at a take-off or landing) — a shortest path over the path's
+    own visibility graph, checked in one batch.
+    """
+    m = len(path)
+    if m < 3:
+        return list(path)
+    kinds = lattice.kind[np.array(path)]
+    pairs_i: list[int] = []
+    pairs_j: list[int] = []
+    for i in range(m):
+        j = i + 2
+        while j < m and kinds[j - 1] == AIR:
+            if not (kinds[i] != AIR and kinds[j] != AIR):
+                pairs_i.append(i)
+                pairs_j.append(j)
+            j += 1
+    feasible: dict[tuple[int, int], bool] = {}
+    if pairs_i:
+        pi = np.array(pairs_i)
+        pj = np.array(pairs_j)
+        nodes = np.array(path)
+        ok = lattice.branch_feasible(nodes[pi], nodes[pj])
+        feasible = {(a, b): bool(f) for a, b, f in zip(pairs_i, pairs_j, ok.tolist(), strict=True)}
+    best = np.full(m, np.inf)
+    prev = np.full(m, -1, dtype=np.int64)
+    best[0] = 0.0
+    for j in range(1, m):
+        c = best[j - 1] + edge_cost(lattice, path[j - 1], path[j])
+        best[j], prev[j] = c, j - 1
+        for i in range(j - 1):
+            if feasible.get((i, j)):
+                c = best[i] + edge_cost(lattice, path[i], path[j])
+                if c < best[j] - 1e-12:
+                    best[j], prev[j] = c, i
+    out = [m - 1]
+    while out[-1] != 0:
+        out.append(int(prev[out[-1]]))
+    return [path[k] for k in reversed(out)]
+
+
+def _edge_kind(lattice: HybridLattice, u: int, v: int) -> SegmentKind:
+    ku, kv = lattice.kind[u], lattice.kind[v]
+    if ku == AIR and kv == AIR:
+        return SegmentKind.FLY
+    if ku != AIR and kv == AIR:
+        return SegmentKind.TAKEOFF
+    if ku == AIR and kv != AIR:
+        return SegmentKind.LAND
+    return SegmentKind.ROLL
+
+
+def _tuple(p: Array) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+def _array_name(lattice: HybridLattice, node: int) -> str | None:
+    a = int(lattice.array_of[node])
+    return lattice.arrays[a].spec.name if a >= 0 else None
+
+
+def _segment(
+    lattice: HybridLattice, kind: SegmentKind, nodes: list[int], point: str | None
+) -> Segment:
+    pts = lattice.pos[np.array(nodes)]
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(nodes) > 1 else 0.0
+    cost = sum(edge_cost(lattice, a, b) for a, b in itertools.pairwise(nodes))
+    array: str | None = None
+    waypoints_p = None
+    if kind is SegmentKind.ROLL:
+        array = _array_name(lattice, nodes[0])
+        geo = lattice.arrays[int(lattice.array_of[nodes[0]])]
+        waypoints_p = [_tuple(geo.to_p(p)) for p in pts]
+    elif kind is SegmentKind.TAKEOFF:
+        array = _array_name(lattice, nodes[0])
+    elif kind is SegmentKind.LAND:
+        array = _array_name(lattice, nodes[-1])
+    return Segment(
+        kind=kind,
+        waypoints_e=[_tuple(p) for p in pts],
+        array=array,
+        waypoints_p=waypoints_p,
+        inspection_point=point,
+        length_m=length,
+        cost=cost,
+    )
+
+
+def leg_segments(lattice: HybridLattice, path: list[int], leg: Leg) -> list[Segment]:
+    """Cut one sub-path into typed segments (see the module docstring for the pattern)."""
+    runs: list[tuple[SegmentKind, list[int]]] = []
+    for u, v in itertools.pairwise(path):
+        k = _edge_kind(lattice, u, v)
+        # a roll onto a connected array stays in the frame of the array it started on
+        if (
+            runs
+            and runs[-1][0] is k
+            and k in (SegmentKind.FLY, SegmentKind.ROLL)
+            and (k is SegmentKind.FLY or lattice.array_of[u] == lattice.array_of[runs[-1][1][0]])
+        ):
+            runs[-1][1].append(v)
+            continue
+        runs.append((k, [u, v]))
+    # a take-off straight into a landing still gets its (zero-length) flight in between
+    fixed: list[tuple[SegmentKind, list[int]]] = []
+    for kind, nodes in runs:
+        if kind is SegmentKind.LAND and (not fixed or fixed[-1][0] is not SegmentKind.FLY):
+            fixed.append((SegmentKind.FLY, [nodes[0]]))
+        fixed.append((kind, nodes))
+    if leg.inspection_point is not None:
+        if not fixed or fixed[-1][0] is not SegmentKind.ROLL:
+            fixed.append((SegmentKind.ROLL, [path[-1]]))
+        fixed.append((SegmentKind.INSPECT, [path[-1]]))
+    segs = [_segment(lattice, k, n, leg.inspection_point) for k, n in fixed]
+    if leg.inspection_point is not None:
+        last = segs[-1]
+        segs[-1] = last.model_copy(update={"array": _array_name(lattice, path[-1])})
+    return segs
+
+
+def _unreachable_reason(lattice: HybridLattice, leg: Leg) -> str:
+    """Why the lattice holds no path for this leg, in the robot's terms."""
+    goal = leg.goal
+    if not lattice.free[goal]:
+        if lattice.kind[goal] == GROUND:
+            return "the home pad collides with an obstacle or lies in a no-fly zone"
+        return (
+            "the landing point collides with another array's pipes or supports, lies in a "
+            "no-fly zone, or sits on an array steeper than max_slope_deg"
+        )
+    # the pipe nodes the goal can roll to, and whether any of them has a landing branch
+    reach = {goal}
+    frontier = [goal]
+    has_landing = False
+    while frontier:
+        u = frontier.pop()
+        nb, _ = lattice.neighbours(u)
+        for v in nb.tolist():
+            if lattice.kind[v] == AIR:
+                has_landing = True
+            elif lattice.kind[v] == PIPE and v not in reach:
+                reach.add(v)
+                frontier.append(v)
+    if lattice.kind[goal] == PIPE and not has_landing:
+        arrays = sorted({_array_name(lattice, v) or "?" for v in reach})
+        return (
+            f"no landing branch inside the {lattice.params.beta_deg:g}° cone (Eq. 23) is free of "
+            f"obstacles and no-fly zones on array(s) {', '.join(arrays)}, and no array connected "
+            "in Γ offers one"
+        )
+    return "every route to it is blocked by obstacles or no-fly zones"
+
+
+@dataclass
+class _Solved:
+    path: list[int]
+    lattice_cost: float
+
+
+def _never_rolling_energy(lattice: HybridLattice, legs: list[Leg]) -> float:
+    total = 0.0
+    for leg in legs:
+        found = exact_path(lattice, leg.source, leg.goal, allow_roll=False)
+        if found is None:
+            return float("nan")
+        total += path_cost(lattice, smooth_path(lattice, found[0]))
+    return total
+
+
+def plan_mission(
+    scenario: Scenario,
+    mode: Mode = "exact",
+    seed: int | None = None,
+    robot_landed_height_m: float = ROBOT_LANDED_HEIGHT_M,
+    *,
+    max_iterations: int | None = None,
+    compare_never_rolling: bool = True,
+) -> Plan:
+    """Plan home → every inspection point (in the scenario's order) → home.
+
+    ``mode="exact"`` returns the optimum over the hybrid lattice (then smoothed);
+    ``mode="pphr"`` runs PP-HR (RRT* with biased sampling, revisits and a final
+    exact pass over the nodes it explored, then smoothing), seeded by ``seed``.
+    ``max_iterations`` overrides ``scenario.planner.max_iterations`` (per sub-path).
+    Waypoints are centre-of-mass positions (see the module docstring):
+    ``robot_landed_height_m`` above the pipe top or the home pad when standing.
+
+    Raises :class:`PlanningError` naming the inspection point no plan can reach.
+    """
+    if mode not in ("exact", "pphr"):
+        raise ValueError(f"unknown planner mode {mode!r}")
+    if robot_landed_height_m < 0:
+        raise ValueError("robot_landed_height_m must not be negative")
+    t0 = time.perf_counter()
+    lattice = build_lattice(scenario, robot_landed_height_m)
+    legs = mission_legs(lattice)
+    if not lattice.free[lattice.home]:
+        raise PlanningError(
+            f"home {scenario.home_e} collides with an obstacle or lies in a no-fly zone"
+        )
+    notes = list(lattice.notes)
+    iterations = 0
+    solved: list[_Solved] = []
+    if mode == "exact":
+        for leg in legs:
+            found = exact_path(lattice, leg.source, leg.goal)
+            if found is None:
+                raise _unreachable(lattice, leg)
+            solved.append(_Solved(found[0], found[1]))
+    else:
+        budget = max_iterations or scenario.planner.max_iterations
+        rng = np.random.default_rng(seed)
+        run = run_pphr(lattice, [(leg.source, leg.goal) for leg in legs], rng, budget, t0)
+        iterations = sum(t.iterations for t in run.trees)
+        for leg, tree in zip(legs, run.trees, strict=True):
+            if not tree.reached:
+                if exact_path(lattice, leg.source, leg.goal) is None:
+                    raise _unreachable(lattice, leg)
+                raise PlanningError(
+                    f"PP-HR found no path from {leg.source_name} to {leg.goal_name} in "
+                    f"{budget} iterations (a path exists: raise max_iterations or use mode exact)",
+                    point=leg.inspection_point,
+                )
+            # final exact pass over the explored nodes: the tree's own optimum
+            found = exact_path(lattice, leg.source, leg.goal, node_mask=tree.explored())
+            assert found is not None  # the tree itself is a path in the explored graph
+            if found[1] > tree.cost[tree.goal] + 1e-9:
+                found = (tree.path(), float(tree.cost[tree.goal]))
+            solved.append(_Solved(found[0], found[1]))
+        if run.first_feasible_s is not None:
+            notes.append(f"first feasible mission after {run.first_feasible_s:.4f} s")
+    segments: list[Segment] = []
+    lattice_cost = 0.0
+    for leg, s in zip(legs, solved, strict=True):
+        lattice_cost += s.lattice_cost
+        segments.extend(leg_segments(lattice, smooth_path(lattice, s.path), leg))
+    planning_time = time.perf_counter() - t0
+    flown = sum(s.length_m for s in segments if s.kind in _FLYING)
+    rolled = sum(s.length_m for s in segments if s.kind is SegmentKind.ROLL)
+    energy = sum(s.cost for s in segments)
+    notes.append(f"lattice cost before smoothing {lattice_cost:.3f} J")
+    notes.append(f"lambda = mu * xi = {lattice.params.mu:g} * {lattice.xi():.5f}")
+    never = _never_rolling_energy(lattice, legs) if compare_never_rolling else 0.0
+    return Plan(
+        scenario=scenario.name,
+        mode=mode,
+        segments=segments,
+        cost=energy,
+        distance_flown_m=flown,
+        distance_rolled_m=rolled,
+        energy_j=energy,
+        energy_never_rolling_j=never,
+        planning_time_s=planning_time,
+        seed=seed,
+        iterations=iterations,
+        notes=notes,
+    )
+
+
+_FLYING = (SegmentKind.TAKEOFF, SegmentKind.FLY, SegmentKind.LAND)
+
+
+def _unreachable(lattice: HybridLattice, leg: Leg) -> PlanningError:
+    reason = _unreachable_reason(lattice, leg)
+    if leg.inspection_point is not None:
+        ip = lattice.scenario.inspection_points[
+            [p.name for p in lattice.scenario.inspection_points].index(leg.inspection_point)
+        ]
+        return PlanningError(
+            f"inspection point {leg.inspection_point!r} on array {ip.array!r} cannot be reached "
+            f"from {leg.source_name}: {reason}",
+            point=leg.inspection_point,
+        )
+    return PlanningError(
+        f"home cannot be reached from {leg.source_name}: {reason}", point=leg.source_name
+    )
