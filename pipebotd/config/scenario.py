@@ -8,6 +8,7 @@ point of the array is ``origin_e + R_z(yaw) @ (x, y, 0)``.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -49,6 +50,30 @@ class PipeArray(_Model):
     support_leg_radius_m: Annotated[float, Field(ge=0)] = 0.03
     """The support frames at both ends: legs from the ground to the pipes, modelled as cylinders."""
     defects: list[Defect] = []
+
+    def half_width_m(self) -> float:
+        """From the centre-line to the outer surface of the outer pipes, across the array."""
+        return (self.n_pipes - 1) / 2 * (
+            self.pipe_diameter_m + self.gap_m
+        ) + self.pipe_diameter_m / 2
+
+    def footprint_e(self) -> list[tuple[float, float]]:
+        """The four corners of the array's horizontal footprint in {E} (x, y)."""
+        yaw = math.radians(self.yaw_deg)
+        c, s = math.cos(yaw), math.sin(yaw)
+        run = self.length_m * math.cos(math.radians(self.slope_deg))
+        w = self.half_width_m()
+        ox, oy = self.origin_e[0], self.origin_e[1]
+        return [
+            (ox + c * x - s * y, oy + s * x + c * y)
+            for x, y in ((0, -w), (run, -w), (run, w), (0, w))
+        ]
+
+    def height_range_e(self) -> tuple[float, float]:
+        """Lowest pipe bottom and highest pipe top of the array in {E} z."""
+        rise = self.length_m * math.sin(math.radians(self.slope_deg))
+        top = self.origin_e[2]
+        return (min(top, top + rise) - self.pipe_diameter_m, max(top, top + rise))
 
     @model_validator(mode="after")
     def _defects_on_pipes(self) -> Self:
@@ -141,6 +166,24 @@ class Scenario(_Model):
                     f"inspection point {p.name!r}: gap {p.gap} but array {arr.name!r} "
                     f"has only {arr.n_pipes - 1} gaps"
                 )
+        for a in self.arrays:
+            zmin, zmax = a.height_range_e()
+            corners = a.footprint_e()
+            if any(not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]) for x, y in corners) or not (
+                lo[2] <= zmin and zmax <= hi[2]
+            ):
+                raise ValueError(
+                    f"array {a.name!r} is not entirely inside the workspace {lo}..{hi}"
+                )
+        for i, a in enumerate(self.arrays):
+            for b in self.arrays[i + 1 :]:
+                if _arrays_overlap(a, b):
+                    raise ValueError(f"arrays {a.name!r} and {b.name!r} overlap")
+        for z in self.no_fly:
+            if all(zl <= x <= zh for zl, x, zh in zip(z.min_e, self.home_e, z.max_e, strict=True)):
+                raise ValueError(f"home_e {self.home_e} lies inside no-fly zone {z.name!r}")
+        for p in self.inspection_points:
+            _on_centre_line(p, self.arrays[names.index(p.array)])
         n = len(self.arrays)
         if self.connection is not None:
             g = self.connection
@@ -167,3 +210,48 @@ class Scenario(_Model):
             if a.name == name:
                 return a
         raise KeyError(name)
+
+
+def _arrays_overlap(a: PipeArray, b: PipeArray) -> bool:
+    """Whether the pipes of two arrays would intersect: footprints and heights both overlap.
+
+    Touching footprints (arrays end to end, as connected arrays are) do not count.
+    """
+    za, zb = a.height_range_e(), b.height_range_e()
+    if za[1] <= zb[0] or zb[1] <= za[0]:
+        return False
+    pa, pb = a.footprint_e(), b.footprint_e()
+    for poly in (pa, pb):  # separating axis theorem on the two rectangles
+        for k in range(4):
+            (x0, y0), (x1, y1) = poly[k], poly[(k + 1) % 4]
+            nx, ny = y0 - y1, x1 - x0
+            proj_a = [nx * x + ny * y for x, y in pa]
+            proj_b = [nx * x + ny * y for x, y in pb]
+            tol = 1e-9 * max(1.0, math.hypot(nx, ny))
+            if max(proj_a) <= min(proj_b) + tol or max(proj_b) <= min(proj_a) + tol:
+                return False
+    return True
+
+
+def _on_centre_line(p: InspectionPoint, a: PipeArray) -> None:
+    """An inspection point must lie on its array's top centre-line, within the pipes' length."""
+    yaw = math.radians(a.yaw_deg)
+    dx, dy = p.position_e[0] - a.origin_e[0], p.position_e[1] - a.origin_e[1]
+    x_p = math.cos(yaw) * dx + math.sin(yaw) * dy
+    y_p = -math.sin(yaw) * dx + math.cos(yaw) * dy
+    run = a.length_m * math.cos(math.radians(a.slope_deg))
+    top = a.origin_e[2] + x_p * math.tan(math.radians(a.slope_deg))
+    if not (-1e-6 <= x_p <= run + 1e-6):
+        raise ValueError(
+            f"inspection point {p.name!r} is {x_p:.3f} m along array {a.name!r}, "
+            f"outside its pipes (0..{run:.3f} m)"
+        )
+    if abs(y_p) > a.half_width_m():
+        raise ValueError(
+            f"inspection point {p.name!r} is {y_p:.3f} m off the centre-line of array {a.name!r}"
+        )
+    if abs(p.position_e[2] - top) > 0.1:
+        raise ValueError(
+            f"inspection point {p.name!r} is at z={p.position_e[2]} m but the top of array "
+            f"{a.name!r} is at z={top:.3f} m there"
+        )

@@ -66,6 +66,10 @@ class Obstacles:
     box_lo: Array
     box_hi: Array
     box_names: tuple[str, ...]
+    ignored_when_touching: BoolArray
+    """Row i: the obstacles of array i and of the arrays connected to it in Γ (Eq. 24),
+    which a robot standing on array i touches by design; the last row (index -1,
+    nothing touched) is all False."""
 
     @property
     def n_seg(self) -> int:
@@ -106,13 +110,11 @@ class Obstacles:
             free[~is_seg] = ~hit
         return free
 
-    def segments_free(
-        self, p0: Array, p1: Array, skip_a: IntArray | None = None, skip_b: IntArray | None = None
-    ) -> BoolArray:
+    def segments_free(self, p0: Array, p1: Array, touching: IntArray | None = None) -> BoolArray:
         """Whether each segment p0[i]→p1[i] is clear of every obstacle.
 
-        The obstacles of arrays ``skip_a[i]`` and ``skip_b[i]`` are ignored for that
-        segment (the arrays a landing, take-off or roll touches).
+        A branch that lands on, takes off from or rolls along array ``touching[i]``
+        ignores that array's obstacles and those of the arrays connected to it.
         """
         m = p0.shape[0]
         k = self.n_seg + self.n_box
@@ -120,13 +122,9 @@ class Obstacles:
             return np.ones(m, dtype=bool)
         rows = np.repeat(np.arange(m), k)
         obs = np.tile(np.arange(k), m)
-        keep = np.ones(rows.shape[0], dtype=bool)
-        if self.n_seg:
-            seg_owner = np.concatenate([self.seg_array, np.full(self.n_box, -2)])[obs]
-            for skip in (skip_a, skip_b):
-                if skip is not None:
-                    keep &= seg_owner != skip[rows]
-        rows, obs = rows[keep], obs[keep]
+        if touching is not None:
+            keep = ~self.ignored_when_touching[touching[rows], obs]
+            rows, obs = rows[keep], obs[keep]
         ok = self.pair_free(p0[rows], p1[rows], obs)
         free = np.ones(m, dtype=bool)
         np.logical_and.at(free, rows, ok)
@@ -152,6 +150,11 @@ def build_obstacles(scenario: Scenario, arrays: list[ArrayGeometry]) -> Obstacle
                 b_list.append(top)
                 thr.append(p.r_robot_m + g.spec.support_leg_radius_m + p.mos_m)
                 owner.append(g.index)
+    gamma = np.array(scenario.gamma(), dtype=bool)
+    n_obs = len(owner) + len(scenario.no_fly)
+    ignored = np.zeros((len(arrays) + 1, n_obs), dtype=bool)
+    for i in range(len(arrays)):
+        ignored[i, : len(owner)] = gamma[i, np.array(owner, dtype=np.int64)]
     margin = p.r_robot_m + p.mos_m
     lo = np.array([z.min_e for z in scenario.no_fly], dtype=float).reshape(-1, 3) - margin
     hi = np.array([z.max_e for z in scenario.no_fly], dtype=float).reshape(-1, 3) + margin
@@ -163,6 +166,7 @@ def build_obstacles(scenario: Scenario, arrays: list[ArrayGeometry]) -> Obstacle
         box_lo=lo,
         box_hi=hi,
         box_names=tuple(z.name for z in scenario.no_fly),
+        ignored_when_touching=ignored,
     )
 
 
@@ -338,8 +342,7 @@ def build_lattice(
     special_array = np.array([*sp_array, NO_ARRAY], dtype=np.int64)
     special_kind = np.array([PIPE] * n_pipe + [GROUND], dtype=np.int8)
     special_clear = obstacles.clearance(special_pos)
-    owner = np.concatenate([obstacles.seg_array, np.full(obstacles.n_box, -2)])
-    own = owner[None, :] == special_array[:, None]
+    own = obstacles.ignored_when_touching[special_array]
     special_clear = np.where(own, np.inf, special_clear)
     special_free = obstacles.node_free(special_clear)
     special_free &= np.all((special_pos >= lo - 1e-9) & (special_pos <= hi + 1e-9), axis=1)
@@ -462,9 +465,7 @@ def build_lattice(
     r_dst_a = np.array(r_dst, dtype=np.int64)
     if r_src_a.size:
         ok = free[r_src_a] & free[r_dst_a]
-        ok &= obstacles.segments_free(
-            pos[r_src_a], pos[r_dst_a], array_of[r_src_a], array_of[r_dst_a]
-        )
+        ok &= obstacles.segments_free(pos[r_src_a], pos[r_dst_a], array_of[r_src_a])
         r_src_a, r_dst_a = r_src_a[ok], r_dst_a[ok]
     r_len = np.linalg.norm(pos[r_dst_a] - pos[r_src_a], axis=1)
 
