@@ -11,6 +11,7 @@ waypoints alone.
 from __future__ import annotations
 
 import heapq
+import itertools
 import json
 import math
 import re
@@ -42,7 +43,7 @@ TOL = 1e-6
 
 def _samples(waypoints: list[tuple[float, float, float]]) -> Array:
     pts = [np.asarray(waypoints[0], dtype=float)]
-    for a, b in zip(waypoints[:-1], waypoints[1:], strict=True):
+    for a, b in itertools.pairwise(waypoints):
         a_, b_ = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
         n = max(2, math.ceil(float(np.linalg.norm(b_ - a_)) / STEP_M) + 1)
         t = np.linspace(0.0, 1.0, n)[:, None]
@@ -67,7 +68,7 @@ class PlanChecker:
         pp = scenario.planner
         self.e_roll = pp.e_roll_j_per_m
         self.e_fly = pp.e_roll_j_per_m * pp.e_fly_over_e_roll
-        self.home = np.asarray(scenario.home_e, dtype=float) + [0.0, 0.0, landed_height_m]
+        self.home = np.asarray(scenario.home_e, dtype=float) + np.array([0.0, 0.0, landed_height_m])
 
     # ---- primitive checks ----
 
@@ -191,14 +192,14 @@ class PlanChecker:
             if s.array != names[0]:
                 errs.append(f"segment array {s.array} but it starts on {names[0]}")
             idx = [g.index for g in on if g is not None]
-            for a, b in zip(idx[:-1], idx[1:], strict=True):
-                if not self.gamma[a][b]:
+            for i, j in itertools.pairwise(idx):
+                if not self.gamma[i][j]:
                     errs.append(
-                        f"rolls from {self.arrays[a].spec.name} to unconnected "
-                        f"{self.arrays[b].spec.name} (Γ, Eq. 24)"
+                        f"rolls from {self.arrays[i].spec.name} to unconnected "
+                        f"{self.arrays[j].spec.name} (Γ, Eq. 24)"
                     )
             max_slope = math.tan(math.radians(self.sc.planner.max_slope_deg))
-            for a, b in zip(w[:-1], w[1:], strict=True):
+            for a, b in itertools.pairwise(w):
                 if abs(b[2] - a[2]) > max_slope * math.hypot(*(b - a)[:2]) + TOL:
                     errs.append("rolls up a slope steeper than max_slope_deg")
             if s.kind is SegmentKind.ROLL:
@@ -392,7 +393,7 @@ def test_exact_search_is_the_optimum_and_bounds_the_rrt_star(paper: Scenario) ->
         assert cost == pytest.approx(reference_dijkstra(lat, a, b), rel=1e-12)
         # the path is made of lattice edges and realises its cost
         total = 0.0
-        for u, v in zip(path[:-1], path[1:], strict=True):
+        for u, v in itertools.pairwise(path):
             nb, w = lat.neighbours(u)
             assert v in nb
             total += float(w[np.flatnonzero(nb == v)[0]])
@@ -408,7 +409,7 @@ def test_exact_search_is_the_optimum_and_bounds_the_rrt_star(paper: Scenario) ->
         branch = sum(
             float(np.linalg.norm(lat.pos[v] - lat.pos[u]))
             * (lat.e_roll if lat.kind[u] != AIR and lat.kind[v] != AIR else lat.e_fly)
-            for u, v in zip(tpath[:-1], tpath[1:], strict=True)
+            for u, v in itertools.pairwise(tpath)
         )
         assert tree.cost[b] == pytest.approx(branch)
 

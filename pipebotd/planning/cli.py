@@ -71,6 +71,7 @@ def draw_plan(scenario: Scenario, plan: Plan, out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Rectangle
 
     from pipebotd.hil.world import site_geometry
@@ -112,7 +113,7 @@ def draw_plan(scenario: Scenario, plan: Plan, out: Path) -> None:
     top.set_aspect("equal")
     side.set_aspect("equal")
     handles = [
-        plt.Line2D([], [], color=c, lw=2, marker="*" if k is SegmentKind.INSPECT else None)
+        Line2D([], [], color=c, lw=2, marker="*" if k is SegmentKind.INSPECT else None)
         for k, c in SEGMENT_COLOURS.items()
     ]
     fig.legend(handles, [k.value for k in SEGMENT_COLOURS], loc="upper center", ncol=5)

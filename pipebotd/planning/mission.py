@@ -275,13 +275,18 @@ def plan_mission(
     *,
     max_iterations: int | None = None,
     compare_never_rolling: bool = True,
+    revisit: bool = True,
+    exact_pass: bool = True,
 ) -> Plan:
     """Plan home → every inspection point (in the scenario's order) → home.
 
     ``mode="exact"`` returns the optimum over the hybrid lattice (then smoothed);
     ``mode="pphr"`` runs PP-HR (RRT* with biased sampling, revisits and a final
     exact pass over the nodes it explored, then smoothing), seeded by ``seed``.
-    ``max_iterations`` overrides ``scenario.planner.max_iterations`` (per sub-path).
+    ``max_iterations`` overrides ``scenario.planner.max_iterations`` (per sub-path);
+    ``revisit=False`` and ``exact_pass=False`` give the plain RRT* (for comparison).
+    ``compare_never_rolling`` also plans the mission without rolling branches
+    (``Plan.energy_never_rolling_j``, the saving of Fig. 24).
     Waypoints are centre-of-mass positions (see the module docstring):
     ``robot_landed_height_m`` above the pipe top or the home pad when standing.
 
@@ -300,6 +305,7 @@ def plan_mission(
         )
     notes = list(lattice.notes)
     iterations = 0
+    first_feasible: float | None = None
     solved: list[_Solved] = []
     if mode == "exact":
         for leg in legs:
@@ -310,7 +316,9 @@ def plan_mission(
     else:
         budget = max_iterations or scenario.planner.max_iterations
         rng = np.random.default_rng(seed)
-        run = run_pphr(lattice, [(leg.source, leg.goal) for leg in legs], rng, budget, t0)
+        run = run_pphr(
+            lattice, [(leg.source, leg.goal) for leg in legs], rng, budget, t0, revisit=revisit
+        )
         iterations = sum(t.iterations for t in run.trees)
         for leg, tree in zip(legs, run.trees, strict=True):
             if not tree.reached:
@@ -321,14 +329,13 @@ def plan_mission(
                     f"{budget} iterations (a path exists: raise max_iterations or use mode exact)",
                     point=leg.inspection_point,
                 )
-            # final exact pass over the explored nodes: the tree's own optimum
-            found = exact_path(lattice, leg.source, leg.goal, node_mask=tree.explored())
-            assert found is not None  # the tree itself is a path in the explored graph
-            if found[1] > tree.cost[tree.goal] + 1e-9:
-                found = (tree.path(), float(tree.cost[tree.goal]))
+            found = (tree.path(), float(tree.cost[tree.goal]))
+            if exact_pass:  # the optimum over the nodes the tree explored
+                better = exact_path(lattice, leg.source, leg.goal, node_mask=tree.explored())
+                if better is not None and better[1] < found[1]:
+                    found = better
             solved.append(_Solved(found[0], found[1]))
-        if run.first_feasible_s is not None:
-            notes.append(f"first feasible mission after {run.first_feasible_s:.4f} s")
+        first_feasible = run.first_feasible_s
     segments: list[Segment] = []
     lattice_cost = 0.0
     for leg, s in zip(legs, solved, strict=True):
@@ -351,6 +358,7 @@ def plan_mission(
         energy_j=energy,
         energy_never_rolling_j=never,
         planning_time_s=planning_time,
+        first_feasible_s=first_feasible,
         seed=seed,
         iterations=iterations,
         notes=notes,

@@ -50,6 +50,8 @@ class Plan(Message):
     energy_never_rolling_j: float = 0.0
     """The same mission flown without rolling, for the saving of Fig. 24."""
     planning_time_s: float = 0.0
+    first_feasible_s: float | None = None
+    """PP-HR: when every sub-path first had a feasible path (from the start of planning)."""
     seed: int | None = None
     iterations: int = 0
     notes: list[str] = Field(default_factory=list)

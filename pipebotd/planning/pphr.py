@@ -46,6 +46,8 @@ class RrtStarTree:
     lam: float
     goal_bias: float = 0.0
     """Probability of drawing the sub-path's goal itself (classic RRT goal bias)."""
+    revisit: bool = True
+    """Revisit nodes drawn again; False gives the plain RRT* (for comparison)."""
     iterations: int = 0
     first_feasible_iteration: int | None = None
     cost: Array = field(init=False)
@@ -114,6 +116,8 @@ class RrtStarTree:
         self.iterations += 1
         sample = self._sample()
         if self.in_tree[sample]:
+            if not self.revisit:
+                return
             new = sample  # revisit: re-choose its parent, re-wire its neighbours
         else:
             target = lat.pos[sample]
@@ -128,6 +132,8 @@ class RrtStarTree:
             else:  # steer: the feasible branch from the nearest node that gets closest
                 gap = lat.pos[nb] - target
                 new = int(nb[int(np.argmin(np.einsum("nd,nd->n", gap, gap)))])
+        if self.in_tree[new] and not self.revisit:
+            return
         nb, w = lat.neighbours(new)
         mask = self.in_tree[nb]
         if not mask.any():
@@ -176,6 +182,7 @@ def run_pphr(
     max_iterations: int,
     t0: float | None = None,
     goal_bias: float = 0.05,
+    revisit: bool = True,
 ) -> PphrRun:
     """Grow one tree per sub-path, one iteration of each in turn.
 
@@ -184,7 +191,7 @@ def run_pphr(
     """
     start = time.perf_counter() if t0 is None else t0
     lam = sampling_threshold(lattice)
-    trees = [RrtStarTree(lattice, a, b, rng, lam, goal_bias) for a, b in legs]
+    trees = [RrtStarTree(lattice, a, b, rng, lam, goal_bias, revisit) for a, b in legs]
     first: float | None = None
     for _ in range(max_iterations):
         for t in trees:
