@@ -57,9 +57,10 @@ def main() -> int:
     )
     saving = 1 - full.energy_j / full.energy_never_rolling_j
     share = full.distance_rolled_m / (full.distance_rolled_m + full.distance_flown_m)
+    total = full.distance_rolled_m + full.distance_flown_m
     print(
-        f"  rolled {full.distance_rolled_m:.2f} m of {full.distance_rolled_m + full.distance_flown_m:.2f} m "
-        f"({share:.1%}), energy saved against never rolling {saving:.1%}"
+        f"  rolled {full.distance_rolled_m:.2f} m of {total:.2f} m ({share:.1%}), "
+        f"energy saved against never rolling {saving:.1%}"
     )
 
     for label, kw in (
