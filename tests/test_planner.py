@@ -31,6 +31,7 @@ from pipebotd.planning import ROBOT_LANDED_HEIGHT_M, PlanningError, plan_mission
 from pipebotd.planning.cli import plan_cli
 from pipebotd.planning.geometry import segment_segment_distance
 from pipebotd.planning.lattice import AIR, EDGE_FLY, build_lattice
+from pipebotd.planning.mission import path_cost, smooth_path
 from pipebotd.planning.plan import Plan, Segment, SegmentKind
 from pipebotd.planning.pphr import RrtStarTree, sampling_threshold
 from pipebotd.planning.search import exact_path
@@ -593,3 +594,53 @@ def test_cli_reports_unreachable_and_bad_files(
     bad.write_text('name = "x"\nhome_e = [1, 1]\n')
     assert plan_cli([str(bad)]) == 2
     assert "home_e" in capsys.readouterr().err
+
+
+def test_cruise_height_keeps_flights_up(paper: Scenario) -> None:
+    sc = variant(paper, planner={**paper.planner.model_dump(), "cruise_height_m": 2.5})
+    plan = plan_mission(sc, "exact", compare_never_rolling=False)
+    assert_valid(sc, plan)
+    for s in plan.segments:
+        if s.kind is SegmentKind.FLY:
+            inner = s.waypoints_e[1:-1] or s.waypoints_e
+            assert min(w[2] for w in inner) >= 2.5 - 1e-9
+
+
+def test_every_segment_has_a_heading_along_its_pipes() -> None:
+    sc = scenario("three-arrays-connected")
+    plan = plan_mission(sc, "exact", compare_never_rolling=False)
+    yaw = {a.name: a.yaw_deg for a in sc.arrays}
+    for i, s in enumerate(plan.segments):
+        assert s.yaw_deg is not None
+        if s.array is not None:
+            assert s.yaw_deg == yaw[s.array]
+        landing_on = plan.segments[i + 1].array if s.kind is SegmentKind.FLY else None
+        if landing_on is not None:
+            assert s.yaw_deg == yaw[landing_on]  # turn before landing
+
+
+def test_pipe_states_are_drawn_with_probability_lambda(paper: Scenario) -> None:
+    lat = build_lattice(paper)
+    lam = sampling_threshold(lat)
+    tree = RrtStarTree(lat, lat.home, lat.inspection_nodes["IP-1"], np.random.default_rng(0), lam)
+    draws = np.array([tree._sample() for _ in range(40000)])
+    share = float(np.mean(lat.kind[draws] != AIR))
+    assert share == pytest.approx(lam, rel=0.15)  # Eq. 21: κ < λ picks a pipe state
+
+
+def test_smoothing_keeps_standing_nodes_and_never_costs_more(paper: Scenario) -> None:
+    lat = build_lattice(paper)
+    dropped = 0
+    for a, b in (
+        (lat.home, lat.inspection_nodes["IP-1"]),
+        (lat.inspection_nodes["IP-2"], lat.home),
+    ):
+        found = exact_path(lat, a, b)
+        assert found is not None
+        raw = found[0]
+        smooth = smooth_path(lat, raw)
+        assert [n for n in raw if lat.kind[n] != AIR] == [n for n in smooth if lat.kind[n] != AIR]
+        assert set(smooth) <= set(raw)
+        dropped += len(raw) - len(smooth)
+        assert path_cost(lat, smooth) <= found[1] + 1e-9
+    assert dropped > 0

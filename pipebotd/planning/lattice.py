@@ -315,7 +315,7 @@ def build_lattice(
     xs = _grid_axis(lo[0], hi[0], delta)
     ys = _grid_axis(lo[1], hi[1], delta)
     zs = _grid_axis(lo[2], hi[2], delta)
-    zs = zs[zs >= lo[2] + max(landed_height_m, p.cruise_height_m) - 1e-9]
+    zs = zs[zs >= lo[2] + landed_height_m - 1e-9]
     shape = (len(xs), len(ys), len(zs))
     gx, gy, gz = np.meshgrid(xs, ys, zs, indexing="ij")
     air_pos = np.stack([gx, gy, gz], axis=-1).reshape(-1, 3)
@@ -360,6 +360,17 @@ def build_lattice(
     s_along = np.concatenate([np.zeros(n_air), np.array([*sp_s, 0.0])])
     free = np.concatenate([air_free, special_free])
     home = n_air + n_pipe
+
+    if p.cruise_height_m > 0:
+        # below the cruise height the robot only climbs or descends inside a cone
+        low = air_pos[:, 2] < lo[2] + p.cruise_height_m - 1e-9
+        tan_b = math.tan(math.radians(p.beta_deg))
+        in_cone = np.zeros(n_air, dtype=bool)
+        for v in special_pos:
+            horiz = np.linalg.norm(air_pos[:, :2] - v[:2], axis=1)
+            in_cone |= air_pos[:, 2] > v[2] + horiz / tan_b
+        air_free &= ~low | in_cone
+        free[:n_air] = air_free
 
     # ---- air ↔ air edges, one grid offset at a time ----
     radius = p.neighbour_radius_m

@@ -341,6 +341,7 @@ def plan_mission(
     for leg, s in zip(legs, solved, strict=True):
         lattice_cost += s.lattice_cost
         segments.extend(leg_segments(lattice, smooth_path(lattice, s.path), leg))
+    segments = _with_headings(scenario, segments)
     planning_time = time.perf_counter() - t0
     flown = sum(s.length_m for s in segments if s.kind in _FLYING)
     rolled = sum(s.length_m for s in segments if s.kind is SegmentKind.ROLL)
@@ -366,6 +367,22 @@ def plan_mission(
 
 
 _FLYING = (SegmentKind.TAKEOFF, SegmentKind.FLY, SegmentKind.LAND)
+
+
+def _with_headings(scenario: Scenario, segments: list[Segment]) -> list[Segment]:
+    """Set each segment's yaw (ψ): the rolling base must touch down aligned with the pipes."""
+    yaw_of = {a.name: a.yaw_deg for a in scenario.arrays}
+    out: list[Segment] = []
+    previous = 0.0
+    for i, s in enumerate(segments):
+        if s.array is not None:
+            yaw = yaw_of[s.array]
+        else:  # in the air or on the home pad: face the next array it lands on
+            nxt = next((t for t in segments[i:] if t.kind is SegmentKind.LAND), None)
+            yaw = yaw_of[nxt.array] if nxt is not None and nxt.array is not None else previous
+        previous = yaw
+        out.append(s.model_copy(update={"yaw_deg": yaw}))
+    return out
 
 
 def _unreachable(lattice: HybridLattice, leg: Leg) -> PlanningError:

@@ -36,6 +36,10 @@ class Segment(Message):
     length_m: float = 0.0
     cost: float = 0.0
     """Eq. 25 cost of the segment (J)."""
+    yaw_deg: float | None = None
+    """Heading to hold (CCW from East, §IV-B's ψ): along the pipes (X_P) of the array the
+    robot stands on, or of the array it will land on next; flying home, that of the
+    array it left. Always set by the planner."""
 
 
 class Plan(Message):
