@@ -644,3 +644,23 @@ def test_smoothing_keeps_standing_nodes_and_never_costs_more(paper: Scenario) ->
         dropped += len(raw) - len(smooth)
         assert path_cost(lat, smooth) <= found[1] + 1e-9
     assert dropped > 0
+
+
+def test_two_points_on_one_array_are_joined_by_rolling(paper: Scenario) -> None:
+    ips = [p.model_dump() for p in paper.inspection_points]
+    ips.insert(1, {"name": "IP-1b", "array": "array-1", "position_e": [3.5, 4.0, 1.5]})
+    sc = variant(paper, inspection_points=ips)
+    plan = plan_mission(sc, "exact", compare_never_rolling=False)
+    assert_valid(sc, plan)
+    assert [s.kind for s in sub_path(plan, "IP-1b")] == [SegmentKind.ROLL, SegmentKind.INSPECT]
+
+
+def test_pphr_out_of_iterations_says_so(paper: Scenario) -> None:
+    with pytest.raises(PlanningError, match="max_iterations"):
+        plan_mission(paper, "pphr", seed=0, max_iterations=3)
+
+
+def test_oversized_lattice_is_refused(paper: Scenario) -> None:
+    sc = variant(paper, planner={**paper.planner.model_dump(), "delta_m": 0.05})
+    with pytest.raises(PlanningError, match="delta_m"):
+        plan_mission(sc, "exact")

@@ -15,8 +15,9 @@ from typing import TextIO
 
 from pipebotd.config.loader import ConfigError, load_scenario
 from pipebotd.config.scenario import Scenario
+from pipebotd.planning.errors import PlanningError
 from pipebotd.planning.lattice import ROBOT_LANDED_HEIGHT_M
-from pipebotd.planning.mission import PlanningError, plan_mission
+from pipebotd.planning.mission import plan_mission
 from pipebotd.planning.plan import Plan, SegmentKind
 
 SEGMENT_COLOURS = {
@@ -82,7 +83,15 @@ def draw_plan(scenario: Scenario, plan: Plan, out: Path) -> None:
         for g in site_geometry(scenario):
             for k in range(g.spec.n_pipes):
                 a, b = g.pipe_axis_e(k)
-                ax.plot([a[i], b[i]], [a[j], b[j]], color="0.35", lw=3, solid_capstyle="butt")
+                ax.plot(
+                    [a[i], b[i]],
+                    [a[j], b[j]],
+                    "-o",
+                    color="0.35",
+                    lw=3,
+                    ms=3,
+                    solid_capstyle="butt",
+                )
             for foot, tip in g.support_legs_e():
                 ax.plot([foot[i], tip[i]], [foot[j], tip[j]], color="0.6", lw=1)
             ax.annotate(g.spec.name, (g.origin_e[i], g.origin_e[j]), fontsize=8, color="0.3")

@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from pipebotd.config.scenario import PlannerParams, Scenario
 from pipebotd.hil.world import ArrayGeometry, site_geometry
+from pipebotd.planning.errors import PlanningError
 from pipebotd.planning.geometry import (
     point_box_distance,
     point_segment_distance,
@@ -44,6 +45,9 @@ from pipebotd.planning.geometry import (
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
+
+MAX_DIRECTED_EDGES = 6_000_000
+"""Keeps the graph within the Raspberry Pi's memory (about 100 MB of edge arrays)."""
 
 ROBOT_LANDED_HEIGHT_M = 0.25
 """Default height of the robot's centre of mass above the surface it stands on."""
@@ -317,6 +321,18 @@ def build_lattice(
     zs = _grid_axis(lo[2], hi[2], delta)
     zs = zs[zs >= lo[2] + landed_height_m - 1e-9]
     shape = (len(xs), len(ys), len(zs))
+    n_offsets = len(_offsets(p.neighbour_radius_m / delta))
+    if int(np.prod(shape)) * n_offsets > MAX_DIRECTED_EDGES:
+        raise PlanningError(
+            f"the lattice would hold about {int(np.prod(shape)) * n_offsets:,} branches "
+            f"({shape[0]}×{shape[1]}×{shape[2]} air nodes, {n_offsets} neighbours each): "
+            "raise planner.delta_m, lower planner.neighbour_radius_m or shrink the workspace"
+        )
+    if n_offsets == 0:
+        raise PlanningError(
+            f"planner.neighbour_radius_m {p.neighbour_radius_m} m is below the grid width "
+            f"delta_m {delta} m: the air grid has no branches"
+        )
     gx, gy, gz = np.meshgrid(xs, ys, zs, indexing="ij")
     air_pos = np.stack([gx, gy, gz], axis=-1).reshape(-1, 3)
     n_air = air_pos.shape[0]

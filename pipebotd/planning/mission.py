@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipebotd.config.scenario import Scenario
+from pipebotd.planning.errors import PlanningError
 from pipebotd.planning.lattice import (
     AIR,
     GROUND,
@@ -51,13 +52,7 @@ Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 Mode = Literal["exact", "pphr"]
 
-
-class PlanningError(Exception):
-    """No plan exists (or none was found). ``point`` names the inspection point at fault."""
-
-    def __init__(self, message: str, point: str | None = None) -> None:
-        super().__init__(message)
-        self.point = point
+__all__ = ["Mode", "PlanningError", "plan_mission"]
 
 
 @dataclass(frozen=True)
