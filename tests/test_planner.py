@@ -664,3 +664,48 @@ def test_oversized_lattice_is_refused(paper: Scenario) -> None:
     sc = variant(paper, planner={**paper.planner.model_dump(), "delta_m": 0.05})
     with pytest.raises(PlanningError, match="delta_m"):
         plan_mission(sc, "exact")
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(0.0, 9.0),
+            st.floats(0.0, 9.0),
+            st.floats(0.0, 4.0),
+            st.floats(0.2, 3.0),
+            st.floats(0.2, 3.0),
+            st.floats(0.2, 3.0),
+        ),
+        min_size=1,
+        max_size=3,
+    ),
+    st.floats(0.0, 180.0),
+)
+def test_random_no_fly_zones_give_valid_plans_or_a_named_failure(
+    boxes: list[tuple[float, ...]], yaw: float
+) -> None:
+    paper = scenario("paper-two-arrays")
+    zones = [
+        {"name": f"z{i}", "min_e": [x, y, z], "max_e": [x + dx, y + dy, z + dz]}
+        for i, (x, y, z, dx, dy, dz) in enumerate(boxes)
+    ]
+    arrays = [a.model_dump() for a in paper.arrays]
+    arrays[1]["yaw_deg"] = yaw
+    ips = [p.model_dump() for p in paper.inspection_points]
+    ips[1]["position_e"] = [
+        3.0 + 0.5 * math.cos(math.radians(yaw)),
+        8.0 + 0.5 * math.sin(math.radians(yaw)),
+        1.5,
+    ]
+    try:
+        sc = variant(paper, no_fly=zones, arrays=arrays, inspection_points=ips)
+    except ValueError:
+        return  # home inside a zone, or the rotated array leaves the workspace
+    try:
+        plan = plan_mission(sc, "exact", compare_never_rolling=False)
+    except PlanningError as err:
+        assert err.point in ("IP-1", "IP-2", "home", None)
+        assert str(err)
+        return
+    assert_valid(sc, plan)
