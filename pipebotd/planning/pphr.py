@@ -181,7 +181,7 @@ def run_pphr(
     rng: np.random.Generator,
     max_iterations: int,
     t0: float | None = None,
-    goal_bias: float = 0.05,
+    goal_bias: float = 0.1,
     revisit: bool = True,
 ) -> PphrRun:
     """Grow one tree per sub-path, one iteration of each in turn.
