@@ -590,6 +590,9 @@ def test_cli_reports_unreachable_and_bad_files(
 ) -> None:
     assert plan_cli([str(SCENARIOS / "unreachable-point.toml")]) == 1
     assert "IP-3" in capsys.readouterr().err
+    assert plan_cli([str(SCENARIOS / "paper-two-arrays.toml"), "--mode", "fastest"]) == 2
+    assert plan_cli([str(tmp_path / "missing.toml")]) == 2
+    assert "not found" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nhome_e = [1, 1]\n')
     assert plan_cli([str(bad)]) == 2

@@ -139,7 +139,10 @@ def draw_plan(scenario: Scenario, plan: Plan, out: Path) -> None:
 def plan_cli(argv: Sequence[str] | None = None, stdout: TextIO | None = None) -> int:
     """Entry point of ``pipebotd plan``; returns the exit status."""
     out = stdout or sys.stdout
-    args = _parser().parse_args(list(argv) if argv is not None else None)
+    try:
+        args = _parser().parse_args(list(argv) if argv is not None else None)
+    except SystemExit as exc:  # --help, or a usage error already printed by argparse
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         scenario = load_scenario(args.scenario)
     except ConfigError as exc:

@@ -25,6 +25,13 @@ sys.path.insert(0, str(ROOT))
 from pipebotd.config import load_scenario  # noqa: E402
 from pipebotd.planning import plan_mission  # noqa: E402
 from pipebotd.planning.lattice import build_lattice  # noqa: E402
+from pipebotd.planning.plan import Plan  # noqa: E402
+
+
+def lattice_cost(plan: Plan) -> float:
+    """The cost of the lattice path before smoothing, as the planner notes it."""
+    note = next(n for n in plan.notes if n.startswith("lattice cost before smoothing"))
+    return float(note.split()[-2])
 
 
 def main() -> int:
@@ -67,7 +74,7 @@ def main() -> int:
         ("PP-HR", {}),
         ("plain RRT* (no revisit, no exact pass)", {"revisit": False, "exact_pass": False}),
     ):
-        times, ratios, first = [], [], []
+        times, ratios, raw_ratios, first = [], [], [], []
         failures = 0
         for seed in range(args.seeds):
             t = time.perf_counter()
@@ -79,6 +86,7 @@ def main() -> int:
                 continue
             times.append(time.perf_counter() - t)
             ratios.append(plan.cost / exact.cost)
+            raw_ratios.append(lattice_cost(plan) / lattice_cost(exact))
             if plan.first_feasible_s is not None:
                 first.append(plan.first_feasible_s)
         if not times:
@@ -93,6 +101,10 @@ def main() -> int:
         print(
             f"  cost ratio     median {statistics.median(ratios):.4f}  worst {max(ratios):.4f}  "
             f"best {min(ratios):.4f}   target ≤ 1.03 (worst ≤ 1.10)"
+        )
+        print(
+            f"  before smoothing: lattice cost ratio median {statistics.median(raw_ratios):.4f}  "
+            f"worst {max(raw_ratios):.4f}"
         )
         if first:
             print(
