@@ -36,6 +36,10 @@ class Segment(Message):
     length_m: float = 0.0
     cost: float = 0.0
     """Eq. 25 cost of the segment (J)."""
+    yaw_deg: float | None = None
+    """Heading to hold (CCW from East, §IV-B's ψ): along the pipes (X_P) of the array the
+    robot stands on, or of the array it will land on next; flying home, that of the
+    array it left. Always set by the planner."""
 
 
 class Plan(Message):
@@ -50,6 +54,8 @@ class Plan(Message):
     energy_never_rolling_j: float = 0.0
     """The same mission flown without rolling, for the saving of Fig. 24."""
     planning_time_s: float = 0.0
+    first_feasible_s: float | None = None
+    """PP-HR: when every sub-path first had a feasible path (from the start of planning)."""
     seed: int | None = None
     iterations: int = 0
     notes: list[str] = Field(default_factory=list)
