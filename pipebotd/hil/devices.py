@@ -11,7 +11,10 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from drivers.autopilot.emulator import Guidance, Px4Emulator
 from drivers.common.emulator import ByteEmulator
+from pipebotd.config.models import RobotGeometry
+from pipebotd.hil.multirotor import Hexarotor, HexarotorParams
 from pipebotd.hil.world import World
 
 
@@ -46,8 +49,22 @@ class HilOptions:
     mavlink_port: int = 14540
     seed: int | None = None
     speedup: float = 1.0
+    mavlink_heartbeat_hz: float = 1.0
 
 
 def build_devices(world: World, options: HilOptions, rng: random.Random) -> list[Device]:
     devices: list[Device] = []
+    devices.append(autopilot_device(world, options))
     return devices
+
+
+def autopilot_device(world: World, options: HilOptions) -> UdpDevice:
+    """PX4 on UDP: the emulator sends to the port MAVSDK listens on; the hexarotor flies."""
+    guidance = Guidance()
+    airframe = Hexarotor(world, guidance,
+                         HexarotorParams(base_height_m=RobotGeometry().base_height_m))
+    world.add(airframe)
+    px4 = Px4Emulator(("127.0.0.1", options.mavlink_port), airframe, guidance,
+                      heartbeat_hz=options.mavlink_heartbeat_hz)
+    return UdpDevice("autopilot", f"udpin://127.0.0.1:{options.mavlink_port}", px4.run,
+                     px4.faults, extra={"emulator": px4, "airframe": airframe})

@@ -1,0 +1,681 @@
+"""The link to PX4 through MAVSDK (``mavsdk.asyncio``, 4.x): telemetry, commands, offboard.
+
+One :class:`AutopilotLink` owns one ``Mavsdk`` instance. :meth:`AutopilotLink.run`
+connects, then supervises one task per telemetry stream (MAVSDK keeps one
+callback per stream, so each is subscribed exactly once here and fanned out
+through ``publish``), the connection monitor, the raw-MAVLink recorder and the
+setpoint streamer with its watchdog.
+
+Safety the library does not give (measured against mavsdk 4.1.0):
+
+- In offboard MAVSDK resends the last setpoint at 20 Hz forever, so PX4's
+  offboard-loss failsafe never fires when our controller hangs. The streamer
+  here watches the age of the producer's last setpoint and commands HOLD when it
+  exceeds ``setpoint_watchdog_s``.
+- MAVSDK stops streaming silently when the vehicle is not in offboard ~3 s after
+  streaming started, and the next ``start`` fails with NO_SETPOINT_SET; so
+  :meth:`start_offboard` always sets a setpoint right before ``start``.
+- MAVSDK declares the link lost 3 s after the last HEARTBEAT; commands then
+  time out while getters return stale values. Commands here fail at once with
+  :class:`AutopilotNotConnected`, and every state sample carries its time.
+- A change to a pilot mode (POSCTL, ALTCTL, …) that pipebotd did not ask for is
+  the safety pilot taking over: streaming stops, an event is published, and
+  commands raise :class:`PilotInControl` until :meth:`release_pilot_control`.
+- Result enums print as numbers: they are logged and recorded by name.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.mocap import MocapAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.exceptions import MavsdkError
+from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
+from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
+
+from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
+from drivers.common.sink import DeviceEvent, Publish, discard
+
+log = logging.getLogger(__name__)
+
+DEVICE = "autopilot"
+T = TypeVar("T")
+
+PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
+FAILED_RESULTS_LINK = frozenset({"TIMEOUT", "CONNECTION_ERROR", "NO_SYSTEM"})
+
+
+# ---- errors ---------------------------------------------------------------------------------
+
+
+class AutopilotError(DriverError):
+    """Root of the autopilot link's errors."""
+
+
+class CommandRejected(AutopilotError):
+    """PX4 (or MAVSDK) refused a command; ``result`` is the result enum's name."""
+
+    def __init__(self, command: str, result: str, detail: str = "") -> None:
+        super().__init__(f"{command}: {result}" + (f" ({detail})" if detail else ""))
+        self.command = command
+        self.result = result
+
+
+class CommandTimeout(AutopilotError, DeviceTimeout):
+    """No answer, or the expected mode / landed state did not come in time."""
+
+
+class AutopilotNotConnected(AutopilotError, NotConnected):
+    """No autopilot, or its heartbeat is lost."""
+
+
+class PilotInControl(AutopilotError):
+    """The safety pilot took over; pipebotd does not command until released."""
+
+
+# ---- published samples ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class PositionVelocityNed:
+    t_mono_ns: int
+    north_m: float
+    east_m: float
+    down_m: float
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    t_mono_ns: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    """NED yaw: clockwise from North."""
+
+
+@dataclass(frozen=True, slots=True)
+class LandedState:
+    t_mono_ns: int
+    state: str
+    """MAVSDK's LandedState name: UNKNOWN, ON_GROUND, IN_AIR, TAKING_OFF, LANDING."""
+
+
+@dataclass(frozen=True, slots=True)
+class Armed:
+    t_mono_ns: int
+    armed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class FlightMode:
+    t_mono_ns: int
+    mode: str
+    """MAVSDK's FlightMode name: HOLD, OFFBOARD, POSCTL, TAKEOFF, LAND, RETURN_TO_LAUNCH, …"""
+
+
+@dataclass(frozen=True, slots=True)
+class Battery:
+    t_mono_ns: int
+    voltage_v: float
+    remaining_fraction: float
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    t_mono_ns: int
+    gyro_ok: bool
+    accel_ok: bool
+    mag_ok: bool
+    local_position_ok: bool
+    global_position_ok: bool
+    home_position_ok: bool
+    armable: bool
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    t_mono_ns: int
+    severity: str
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class LinkState:
+    t_mono_ns: int
+    connected: bool
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRecord:
+    """A command as it crossed the link: what, with what, the result's name, how long."""
+
+    t_mono_ns: int
+    command: str
+    args: str
+    result: str
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointRecord:
+    t_mono_ns: int
+    kind: Literal["position_ned", "velocity_ned"]
+    north: float
+    east: float
+    down: float
+    yaw_rad: float
+    age_s: float
+    """How old the producer's setpoint was when it was sent."""
+
+
+@dataclass(frozen=True, slots=True)
+class ExternalPositionRecord:
+    t_mono_ns: int
+    north_m: float
+    east_m: float
+    down_m: float
+    variance_m2: float
+
+
+@dataclass(frozen=True, slots=True)
+class MavlinkRecord:
+    """One incoming MAVLink message as mavsdk's mavlink_direct hands it over (fields as JSON)."""
+
+    t_mono_ns: int
+    name: str
+    system_id: int
+    component_id: int
+    fields_json: str
+
+
+# ---- the link -------------------------------------------------------------------------------
+
+
+@dataclass
+class _Setpoint:
+    kind: Literal["position_ned", "velocity_ned"]
+    values: tuple[float, float, float, float]
+    t_mono_ns: int
+
+
+class AutopilotLink:
+    """MAVSDK offboard control of PX4, with the watchdogs the library does not have."""
+
+    def __init__(
+        self,
+        url: str,
+        publish: Publish = discard,
+        connect_timeout_s: float = 10.0,
+        setpoint_rate_hz: float = 20.0,
+        setpoint_watchdog_s: float = 0.5,
+        command_timeout_s: float = 5.0,
+        landed_state_rate_hz: float = 5.0,
+        record_mavlink: bool = True,
+    ) -> None:
+        self.url = url
+        self.publish = publish
+        self.connect_timeout_s = connect_timeout_s
+        self.setpoint_period_s = 1.0 / setpoint_rate_hz
+        self.setpoint_watchdog_s = setpoint_watchdog_s
+        self.command_timeout_s = command_timeout_s
+        self.landed_state_rate_hz = landed_state_rate_hz
+        self.record_mavlink = record_mavlink
+        self._mavsdk: Mavsdk | None = None
+        self._action: Any = None
+        self._offboard: Any = None
+        self._telemetry: Any = None
+        self._mocap: Any = None
+        self._changed = asyncio.Condition()
+        self._setpoint: _Setpoint | None = None
+        self._setpoint_fresh = asyncio.Event()
+        self._offboard_engaged = False
+        self._requested_modes: set[str] = set()
+        self._connected = False
+        self._ready = asyncio.Event()
+        self.position: PositionVelocityNed | None = None
+        self.attitude: Attitude | None = None
+        self.landed: LandedState | None = None
+        self.armed_sample: Armed | None = None
+        self.mode: FlightMode | None = None
+        self.battery: Battery | None = None
+        self.health: Health | None = None
+        self.pilot_in_control = False
+        self.watchdog_trips = 0
+        self.setpoints_sent = 0
+        self.samples_received = 0
+
+    # ---- state ------------------------------------------------------------------------------
+
+    @property
+    def link_ok(self) -> bool:
+        return self._connected
+
+    @property
+    def position_ned(self) -> tuple[float, float, float] | None:
+        p = self.position
+        return None if p is None else (p.north_m, p.east_m, p.down_m)
+
+    @property
+    def landed_state(self) -> str:
+        return "UNKNOWN" if self.landed is None else self.landed.state
+
+    @property
+    def armed(self) -> bool:
+        return self.armed_sample is not None and self.armed_sample.armed
+
+    @property
+    def flight_mode(self) -> str:
+        return "UNKNOWN" if self.mode is None else self.mode.mode
+
+    @property
+    def battery_fraction(self) -> float:
+        return math.nan if self.battery is None else self.battery.remaining_fraction
+
+    @property
+    def offboard_engaged(self) -> bool:
+        """We asked for offboard, PX4 granted it, and nothing has taken it away since."""
+        return self._offboard_engaged
+
+    def _event(self, kind: str, detail: str, severity: Literal[
+            "debug", "info", "warning", "error"] = "info") -> None:
+        getattr(log, "warning" if severity == "error" else severity)("autopilot %s: %s", kind,
+                                                                     detail)
+        self.publish(f"{DEVICE}/event", DeviceEvent(DEVICE, kind, detail, severity))
+
+    # ---- run --------------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Connect and serve until cancelled; a lost system is waited for, never fatal."""
+        while True:
+            mavsdk = Mavsdk(Configuration.create_with_component_type(
+                ComponentType.COMPANION_COMPUTER))
+            self._mavsdk = mavsdk
+            try:
+                await mavsdk.add_any_connection(self.url)
+                system = await mavsdk.first_autopilot(timeout_s=self.connect_timeout_s)
+                if system is None:
+                    self._event("no_autopilot",
+                                f"no autopilot on {self.url} in {self.connect_timeout_s} s",
+                                "warning")
+                    continue
+                await self._serve(system)
+            except MavsdkError as exc:
+                self._event("connect_failed", f"{self.url}: {exc}", "error")
+                await asyncio.sleep(self.connect_timeout_s)
+            finally:
+                self._set_connected(False)
+                self._ready.clear()
+                self._action = self._offboard = self._telemetry = self._mocap = None
+                self._mavsdk = None
+                mavsdk.destroy()
+
+    async def _serve(self, system: Any) -> None:
+        self._action = ActionAsync(system)
+        self._telemetry = TelemetryAsync(system)
+        self._offboard = OffboardAsync(system)
+        self._mocap = MocapAsync(system)
+        tel = self._telemetry
+        self._set_connected(True)
+        self._event("connected", f"autopilot on {self.url}")
+        # Action sets EXTENDED_SYS_STATE to 1 Hz when created: ask again afterwards.
+        await self._call("set_rate_landed_state",
+                         lambda: tel.set_rate_landed_state(self.landed_state_rate_hz))
+        async with asyncio.TaskGroup() as tg:
+            streams: list[tuple[str, Callable[[], AsyncIterator[Any]],
+                                Callable[[Any], None]]] = [
+                ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_position),
+                ("attitude", tel.subscribe_attitude_euler, self._on_attitude),
+                ("landed_state", tel.subscribe_landed_state, self._on_landed),
+                ("armed", tel.subscribe_armed, self._on_armed),
+                ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
+                ("battery", tel.subscribe_battery, self._on_battery),
+                ("health", tel.subscribe_health, self._on_health),
+                ("status_text", tel.subscribe_status_text, self._on_status_text),
+                ("link", system.is_connected_state, self._on_connected),
+            ]
+            if self.record_mavlink:
+                direct = MavlinkDirectAsync(system)
+                streams.append(("mavlink", lambda: direct.subscribe_message(""),
+                                self._on_mavlink))
+            for name, subscribe, handler in streams:
+                tg.create_task(self._stream(subscribe, handler), name=f"autopilot-{name}")
+            tg.create_task(self._setpoint_streamer(), name="autopilot-setpoints")
+
+    async def _stream(self, subscribe: Callable[[], AsyncIterator[Any]],
+                      handler: Callable[[Any], None]) -> None:
+        gen = subscribe()
+        try:
+            async for sample in gen:
+                self.samples_received += 1
+                handler(sample)
+                async with self._changed:
+                    self._changed.notify_all()
+        finally:
+            aclose = getattr(gen, "aclose", None)
+            if aclose is not None:
+                await aclose()
+
+    # ---- stream handlers --------------------------------------------------------------------
+
+    def _on_position(self, s: Any) -> None:
+        p, v = s.position, s.velocity
+        self.position = PositionVelocityNed(time.monotonic_ns(), p.north_m, p.east_m, p.down_m,
+                                            v.north_m_s, v.east_m_s, v.down_m_s)
+        self.publish(f"{DEVICE}/position_velocity_ned", self.position)
+
+    def _on_attitude(self, s: Any) -> None:
+        self.attitude = Attitude(time.monotonic_ns(), math.radians(s.roll_deg),
+                                 math.radians(s.pitch_deg), math.radians(s.yaw_deg))
+        self.publish(f"{DEVICE}/attitude", self.attitude)
+
+    def _on_landed(self, s: Any) -> None:
+        self.landed = LandedState(time.monotonic_ns(), s.name)
+        self.publish(f"{DEVICE}/landed_state", self.landed)
+
+    def _on_armed(self, s: bool) -> None:
+        self.armed_sample = Armed(time.monotonic_ns(), bool(s))
+        self.publish(f"{DEVICE}/armed", self.armed_sample)
+
+    def _on_battery(self, s: Any) -> None:
+        self.battery = Battery(time.monotonic_ns(), s.voltage_v, s.remaining_percent / 100.0)
+        self.publish(f"{DEVICE}/battery", self.battery)
+
+    def _on_health(self, s: Any) -> None:
+        self.health = Health(
+            time.monotonic_ns(), s.is_gyrometer_calibration_ok, s.is_accelerometer_calibration_ok,
+            s.is_magnetometer_calibration_ok, s.is_local_position_ok, s.is_global_position_ok,
+            s.is_home_position_ok, s.is_armable,
+        )
+        self.publish(f"{DEVICE}/health", self.health)
+        if self.health.armable and self.health.local_position_ok:
+            self._ready.set()
+
+    def _on_status_text(self, s: Any) -> None:
+        msg = StatusText(time.monotonic_ns(), s.type.name, s.text)
+        self.publish(f"{DEVICE}/status_text", msg)
+
+    def _on_mavlink(self, m: Any) -> None:
+        self.publish(f"{DEVICE}/mavlink", MavlinkRecord(
+            time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json))
+
+    def _on_connected(self, connected: bool) -> None:
+        self._set_connected(bool(connected))
+
+    def _set_connected(self, connected: bool) -> None:
+        if connected == self._connected:
+            return
+        self._connected = connected
+        self.publish(f"{DEVICE}/link", LinkState(time.monotonic_ns(), connected))
+        if connected:
+            self._event("link_regained", "heartbeat back", "info")
+        else:
+            if self._offboard_engaged:
+                self._offboard_engaged = False
+                self._event("offboard_lost", "link lost while in offboard; PX4 failsafes",
+                            "error")
+            self._event("link_lost", "no heartbeat from the autopilot", "error")
+
+    def _on_flight_mode(self, s: Any) -> None:
+        name = s.name
+        previous = self.flight_mode
+        self.mode = FlightMode(time.monotonic_ns(), name)
+        self.publish(f"{DEVICE}/flight_mode", self.mode)
+        if name == previous:
+            return
+        ours = name in self._requested_modes
+        self._requested_modes.discard(name)
+        if ours:
+            return
+        if name in PILOT_MODES and previous != "UNKNOWN":
+            if not self.pilot_in_control:
+                self.pilot_in_control = True
+                self._offboard_engaged = False
+                self._event("pilot_takeover", f"{previous} → {name}: the pilot has control",
+                            "warning")
+        elif self._offboard_engaged and name != "OFFBOARD":
+            self._offboard_engaged = False
+            self._event("offboard_lost", f"PX4 left offboard by itself: {previous} → {name}",
+                        "error")
+
+    # ---- commands ---------------------------------------------------------------------------
+
+    def _require_link(self, command: str) -> None:
+        if self._action is None or not self._connected:
+            raise AutopilotNotConnected(f"{command}: autopilot not connected")
+        if self.pilot_in_control:
+            raise PilotInControl(f"{command}: the safety pilot has control")
+
+    async def _call(self, command: str, make: Callable[[], Awaitable[T]], args: str = "") -> T:
+        """One MAVSDK request with a timeout, its result recorded by name."""
+        t0 = time.monotonic()
+        result = "SUCCESS"
+        try:
+            async with asyncio.timeout(self.command_timeout_s):
+                return await make()
+        except TimeoutError:
+            result = "TIMEOUT"
+            raise CommandTimeout(f"{command}: no answer in {self.command_timeout_s} s") from None
+        except MavsdkError as exc:
+            res = getattr(exc, "result", None)
+            result = getattr(res, "name", str(res))
+            if result in FAILED_RESULTS_LINK:
+                raise CommandTimeout(f"{command}: {result}") from exc
+            raise CommandRejected(command, result) from exc
+        finally:
+            record = CommandRecord(time.monotonic_ns(), command, args, result,
+                                   time.monotonic() - t0)
+            self.publish(f"{DEVICE}/command", record)
+            log.info("autopilot %s(%s) → %s in %.3f s", command, args, result, record.duration_s)
+
+    async def _wait_for(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        try:
+            async with asyncio.timeout(timeout_s), self._changed:
+                await self._changed.wait_for(predicate)
+        except TimeoutError:
+            raise CommandTimeout(
+                f"{what} not reached in {timeout_s:.1f} s (mode {self.flight_mode}, "
+                f"landed {self.landed_state})") from None
+
+    async def wait_ready(self, timeout_s: float) -> None:
+        """Connected, healthy and armable, with a local position."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._ready.wait()
+        except TimeoutError:
+            raise CommandTimeout(f"autopilot not ready in {timeout_s} s "
+                                 f"(connected {self._connected}, health {self.health})") from None
+
+    async def arm(self) -> None:
+        self._require_link("arm")
+        await self._call("arm", lambda: self._action.arm())
+        await self._wait_for("armed", lambda: self.armed, self.command_timeout_s)
+
+    async def disarm(self) -> None:
+        self._require_link("disarm")
+        await self._call("disarm", lambda: self._action.disarm())
+        await self._wait_for("disarmed", lambda: not self.armed, self.command_timeout_s)
+
+    async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
+        """Climb to ``altitude_m`` above home; returns in HOLD once the climb is over."""
+        self._require_link("takeoff")
+        await self._call("set_takeoff_altitude",
+                         lambda: self._action.set_takeoff_altitude(altitude_m), f"{altitude_m}")
+        self._requested_modes.update({"TAKEOFF", "HOLD"})
+        await self._call("takeoff", lambda: self._action.takeoff(), f"{altitude_m}")
+        budget = timeout_s if timeout_s is not None else 10.0 + 2.0 * altitude_m
+        await self._wait_for("take-off started",
+                             lambda: self.flight_mode == "TAKEOFF"
+                             or self.landed_state in ("TAKING_OFF", "IN_AIR"),
+                             self.command_timeout_s)
+        await self._wait_for("take-off complete",
+                             lambda: self.flight_mode == "HOLD" and self.landed_state == "IN_AIR",
+                             budget)
+
+    async def land(self, timeout_s: float | None = None) -> None:
+        """Land here; returns once PX4 reports the vehicle on the ground (or an array top)."""
+        self._require_link("land")
+        self._offboard_engaged = False
+        self._requested_modes.add("LAND")
+        await self._call("land", lambda: self._action.land())
+        down = self.position.down_m if self.position is not None else -5.0
+        budget = timeout_s if timeout_s is not None else 10.0 + abs(down) / 0.5
+        await self._wait_for("on ground", lambda: self.landed_state == "ON_GROUND", budget)
+
+    async def hold(self) -> None:
+        self._require_link("hold")
+        self._offboard_engaged = False
+        self._requested_modes.add("HOLD")
+        await self._call("hold", lambda: self._action.hold())
+        await self._wait_for("hold", lambda: self.flight_mode == "HOLD", self.command_timeout_s)
+
+    async def return_to_launch(self) -> None:
+        self._require_link("return_to_launch")
+        self._offboard_engaged = False
+        self._requested_modes.add("RETURN_TO_LAUNCH")
+        await self._call("return_to_launch", lambda: self._action.return_to_launch())
+        await self._wait_for("return to launch", lambda: self.flight_mode == "RETURN_TO_LAUNCH",
+                             self.command_timeout_s)
+
+    async def start_offboard(self) -> None:
+        """Enter offboard at the latest setpoint (or, with none, where the vehicle is)."""
+        self._require_link("start_offboard")
+        if self._setpoint is None or self._setpoint_age_s() > self.setpoint_watchdog_s:
+            here = self.position_ned
+            if here is None:
+                raise CommandRejected("start_offboard", "NO_SETPOINT_SET", "no position yet")
+            yaw = self.attitude.yaw_rad if self.attitude is not None else 0.0
+            self.set_position_setpoint_ned(*here, yaw)
+        # MAVSDK forgets a setpoint it stopped streaming: set it again right before start.
+        await self._send_setpoint(self._current_setpoint())
+        self._requested_modes.add("OFFBOARD")
+        await self._call("offboard_start", lambda: self._offboard.start())
+        await self._wait_for("offboard", lambda: self.flight_mode == "OFFBOARD",
+                             self.command_timeout_s)
+        self._offboard_engaged = True
+        self._requested_modes.clear()  # from here on, any other mode is not ours
+        self._event("offboard_started", "streaming setpoints")
+
+    async def stop_offboard(self) -> None:
+        """Leave offboard into HOLD."""
+        self._require_link("stop_offboard")
+        self._offboard_engaged = False
+        self._requested_modes.add("HOLD")
+        await self._call("offboard_stop", lambda: self._offboard.stop())
+        await self._wait_for("hold", lambda: self.flight_mode == "HOLD", self.command_timeout_s)
+
+    def release_pilot_control(self) -> None:
+        """The operator says the pilot handed the vehicle back."""
+        if self.pilot_in_control:
+            self.pilot_in_control = False
+            self._event("pilot_released", f"commanding again (mode {self.flight_mode})")
+
+    # ---- setpoints --------------------------------------------------------------------------
+
+    def set_position_setpoint_ned(self, north_m: float, east_m: float, down_m: float,
+                                  yaw_rad: float) -> None:
+        """The controller's latest position setpoint; refreshes the watchdog. Never blocks."""
+        self._setpoint = _Setpoint("position_ned", (north_m, east_m, down_m, yaw_rad),
+                                   time.monotonic_ns())
+        self._setpoint_fresh.set()
+
+    def set_velocity_setpoint_ned(self, north_m_s: float, east_m_s: float, down_m_s: float,
+                                  yaw_rad: float) -> None:
+        self._setpoint = _Setpoint("velocity_ned", (north_m_s, east_m_s, down_m_s, yaw_rad),
+                                   time.monotonic_ns())
+        self._setpoint_fresh.set()
+
+    def _setpoint_age_s(self) -> float:
+        sp = self._setpoint
+        return math.inf if sp is None else (time.monotonic_ns() - sp.t_mono_ns) * 1e-9
+
+    def _current_setpoint(self) -> _Setpoint:
+        assert self._setpoint is not None
+        return self._setpoint
+
+    async def _send_setpoint(self, sp: _Setpoint) -> None:
+        n, e, d, yaw = sp.values
+        if sp.kind == "position_ned":
+            await self._offboard.set_position_ned(PositionNedYaw(n, e, d, math.degrees(yaw)))
+        else:
+            await self._offboard.set_velocity_ned(VelocityNedYaw(n, e, d, math.degrees(yaw)))
+        self.setpoints_sent += 1
+        self.publish(f"{DEVICE}/setpoint", SetpointRecord(
+            time.monotonic_ns(), sp.kind, n, e, d, yaw, (time.monotonic_ns() - sp.t_mono_ns) * 1e-9))
+
+    async def _setpoint_streamer(self) -> None:
+        """Send each fresh setpoint at once (at most at the configured rate); trip the watchdog."""
+        last_sent: _Setpoint | None = None
+        while True:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self.setpoint_period_s):
+                    await self._setpoint_fresh.wait()
+            self._setpoint_fresh.clear()
+            if not self._offboard_engaged:
+                continue
+            if self._setpoint_age_s() > self.setpoint_watchdog_s:
+                await self._trip_watchdog()
+                continue
+            sp = self._setpoint
+            if sp is not None and sp is not last_sent:
+                t0 = time.monotonic()
+                try:
+                    await self._send_setpoint(sp)
+                except MavsdkError as exc:
+                    self._event("setpoint_failed", str(exc), "warning")
+                last_sent = sp
+                rest = self.setpoint_period_s - (time.monotonic() - t0)
+                if rest > 0:
+                    await asyncio.sleep(rest)
+
+    async def _trip_watchdog(self) -> None:
+        self.watchdog_trips += 1
+        self._offboard_engaged = False
+        self._event("setpoint_watchdog",
+                    f"no fresh setpoint for {self._setpoint_age_s():.2f} s "
+                    f"(> {self.setpoint_watchdog_s} s): hold", "error")
+        try:
+            await self.hold()
+        except AutopilotError as exc:
+            self._event("watchdog_hold_failed", str(exc), "error")
+
+    # ---- external position ------------------------------------------------------------------
+
+    async def send_external_position(self, north_m: float, east_m: float, down_m: float,
+                                     variance_m2: float = 1e-4,
+                                     time_usec: int | None = None) -> None:
+        """A total-station fix as VISION_POSITION_ESTIMATE in PX4's local NED (home origin).
+
+        The attitude is unknown to the total station: its covariance is marked as such.
+        """
+        if self._mocap is None or not self._connected:
+            raise AutopilotNotConnected("send_external_position: autopilot not connected")
+        cov = [0.0] * 21
+        cov[0] = cov[6] = cov[11] = variance_m2
+        cov[15] = cov[18] = cov[20] = math.nan
+        estimate = VisionPositionEstimate(
+            time_usec=time_usec if time_usec is not None else int(time.time() * 1e6),
+            position_body=PositionBody(north_m, east_m, down_m),
+            angle_body=AngleBody(math.nan, math.nan, math.nan),
+            pose_covariance=Covariance(cov),
+        )
+        mocap = self._mocap
+        await self._call("set_vision_position_estimate",
+                         lambda: mocap.set_vision_position_estimate(estimate),
+                         f"{north_m:.3f},{east_m:.3f},{down_m:.3f}")
+        self.publish(f"{DEVICE}/external_position", ExternalPositionRecord(
+            time.monotonic_ns(), north_m, east_m, down_m, variance_m2))
