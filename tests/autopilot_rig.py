@@ -44,7 +44,7 @@ async def physics(world: World, hz: float = 100.0) -> None:
 async def wait_until(predicate: object, timeout_s: float, what: str = "condition") -> None:
     assert callable(predicate)
     async with asyncio.timeout(timeout_s):
-        while not predicate():
+        while not predicate():  # noqa: ASYNC110 - polls state other tasks and threads write
             await asyncio.sleep(0.02)
 
 

@@ -614,8 +614,9 @@ class AutopilotLink:
         else:
             await self._offboard.set_velocity_ned(VelocityNedYaw(n, e, d, math.degrees(yaw)))
         self.setpoints_sent += 1
+        now = time.monotonic_ns()
         self.publish(f"{DEVICE}/setpoint", SetpointRecord(
-            time.monotonic_ns(), sp.kind, n, e, d, yaw, (time.monotonic_ns() - sp.t_mono_ns) * 1e-9))
+            now, sp.kind, n, e, d, yaw, (now - sp.t_mono_ns) * 1e-9))
 
     async def _setpoint_streamer(self) -> None:
         """Send each fresh setpoint at once (at most at the configured rate); trip the watchdog."""

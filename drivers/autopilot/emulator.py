@@ -55,6 +55,14 @@ SENSOR_GPS = 0x20
 SENSOR_PREARM_CHECK = 0x10000000
 SENSORS_PRESENT = SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_ABS_PRESSURE | SENSOR_GPS
 
+LANDED_STATE_IN_AIR: int = mavlink.MAV_LANDED_STATE_IN_AIR
+LANDED_STATE_LANDING: int = mavlink.MAV_LANDED_STATE_LANDING
+LANDED_STATE_ON_GROUND: int = mavlink.MAV_LANDED_STATE_ON_GROUND
+LANDED_STATE_TAKEOFF: int = mavlink.MAV_LANDED_STATE_TAKEOFF
+RESULT_ACCEPTED: int = mavlink.MAV_RESULT_ACCEPTED
+RESULT_DENIED: int = mavlink.MAV_RESULT_DENIED
+RESULT_UNSUPPORTED: int = mavlink.MAV_RESULT_UNSUPPORTED
+
 ARM_FORCE_MAGIC = 21196
 POSITION_IGNORE = 0x7
 VELOCITY_IGNORE = 0x38
@@ -169,7 +177,9 @@ DEFAULT_PARAMS: dict[str, float] = {
     "BAT_CRIT_THR": 0.07,
     "MPC_XY_CRUISE": 2.0,
 }
-"""The few PX4 parameters the model uses (all REAL32 here); NAV_DLL_ACT: 0 off, 1 hold, 2 RTL, 3 land."""
+"""PX4 parameters the model uses, all REAL32.
+
+NAV_DLL_ACT: 0 off, 1 hold, 2 RTL, 3 land."""
 
 DEFAULT_INTERVALS_S: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
@@ -316,9 +326,7 @@ class Px4Emulator:
                 self._setpoint(msg)
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
             self._param(msg)
-        elif kind == "ATT_POS_MOCAP":
-            self._external_position((msg.x, msg.y, msg.z))
-        elif kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
+        elif kind == "ATT_POS_MOCAP" or kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
             self._external_position((msg.x, msg.y, msg.z))
         else:
             self.stats.unhandled[kind] = self.stats.unhandled.get(kind, 0) + 1
@@ -355,7 +363,7 @@ class Px4Emulator:
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
         }.get(cmd)
-        result = mavlink.MAV_RESULT_UNSUPPORTED if handler is None else handler(p)
+        result = RESULT_UNSUPPORTED if handler is None else handler(p)
         self._ack(msg, result)
 
     def _health_ok(self) -> bool:
@@ -365,21 +373,21 @@ class Px4Emulator:
         force = p[1] == ARM_FORCE_MAGIC
         if p[0] >= 0.5:
             if self.armed:
-                return mavlink.MAV_RESULT_ACCEPTED
+                return RESULT_ACCEPTED
             if not force and not self._health_ok():
                 self._statustext(3, "Arming denied: preflight checks failed")
-                return mavlink.MAV_RESULT_DENIED
+                return RESULT_DENIED
             if not force and not self.landed:
-                return mavlink.MAV_RESULT_DENIED
+                return RESULT_DENIED
             self._arm()
-            return mavlink.MAV_RESULT_ACCEPTED
+            return RESULT_ACCEPTED
         if not self.armed:
-            return mavlink.MAV_RESULT_ACCEPTED
+            return RESULT_ACCEPTED
         if not force and not self.landed:
             self._statustext(3, "Disarming denied: not landed")
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         self._disarm("commanded")
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _arm(self) -> None:
         self.armed = True
@@ -399,11 +407,11 @@ class Px4Emulator:
     def _cmd_takeoff(self, p: list[float]) -> int:
         if not self.armed:
             self._statustext(3, "Takeoff denied: disarmed")
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         if self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.TAKEOFF:
-            return mavlink.MAV_RESULT_ACCEPTED  # a resend
+            return RESULT_ACCEPTED  # a resend
         if self._pilot_took_over:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         k = self.airframe.kinematics()
         if math.isfinite(p[6]):
             altitude = p[6] - self.home_geodetic[2]
@@ -414,25 +422,25 @@ class Px4Emulator:
         self._hold_ned = (k.position_ned[0], k.position_ned[1], self._takeoff_target_d)
         self._hold_yaw = k.rpy_rad[2]
         self._set_mode(MainMode.AUTO, AutoMode.TAKEOFF)
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _cmd_land(self, p: list[float]) -> int:
         if not self.armed:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         if not (self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.LAND):
             if self._pilot_took_over:
-                return mavlink.MAV_RESULT_DENIED
+                return RESULT_DENIED
             self._capture_hold()
             self._set_mode(MainMode.AUTO, AutoMode.LAND)
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _cmd_rtl(self, p: list[float]) -> int:
         if not self.armed:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         if self._pilot_took_over:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         self._enter_rtl()
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _enter_rtl(self) -> None:
         if self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.RTL:
@@ -443,41 +451,41 @@ class Px4Emulator:
 
     def _cmd_set_mode(self, p: list[float]) -> int:
         if not int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return mavlink.MAV_RESULT_UNSUPPORTED
+            return RESULT_UNSUPPORTED
         try:
             main = MainMode(int(p[1]))
             sub = AutoMode(int(p[2]) if math.isfinite(p[2]) else 0)
         except ValueError:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         if (main, sub) == (self.main_mode, self.sub_mode):
-            return mavlink.MAV_RESULT_ACCEPTED  # idempotent for resends
+            return RESULT_ACCEPTED  # idempotent for resends
         if self._pilot_took_over:
             self._statustext(4, "Mode change denied: pilot in control")
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         if main == MainMode.OFFBOARD:
             if self.faults.offboard_rejection or not self._offboard_signal_ok():
                 self._statustext(3, "Switching to Offboard is currently not available")
-                return mavlink.MAV_RESULT_DENIED
+                return RESULT_DENIED
             self._offboard_lost_at = None
         elif main == MainMode.AUTO:
             if sub == AutoMode.RTL:
                 if not self.armed:
-                    return mavlink.MAV_RESULT_DENIED
+                    return RESULT_DENIED
                 self._enter_rtl()
-                return mavlink.MAV_RESULT_ACCEPTED
+                return RESULT_ACCEPTED
             if sub == AutoMode.TAKEOFF:
                 return self._cmd_takeoff([math.nan] * 7)
             if sub == AutoMode.LAND:
                 return self._cmd_land([math.nan] * 7)
             if sub not in (AutoMode.LOITER, AutoMode.MISSION):
-                return mavlink.MAV_RESULT_DENIED
+                return RESULT_DENIED
             self._capture_hold()
         elif main in (MainMode.POSCTL, MainMode.ALTCTL, MainMode.STABILIZED, MainMode.MANUAL):
             self._capture_hold()
         else:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         self._set_mode(main, sub)
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _offboard_signal_ok(self) -> bool:
         sp = self._last_setpoint
@@ -486,9 +494,9 @@ class Px4Emulator:
     def _cmd_message_interval(self, p: list[float]) -> int:
         msg_id, interval_us = int(p[0]), p[1]
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return mavlink.MAV_RESULT_DENIED
+            return RESULT_DENIED
         if msg_id not in DEFAULT_INTERVALS_S:
-            return mavlink.MAV_RESULT_UNSUPPORTED
+            return RESULT_UNSUPPORTED
         if interval_us < 0:
             self.intervals_s[msg_id] = math.inf
         elif interval_us == 0:
@@ -496,21 +504,21 @@ class Px4Emulator:
         else:
             self.intervals_s[msg_id] = max(interval_us * 1e-6, 0.005)
         self._next_due[msg_id] = self.clock()
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _cmd_request_message(self, p: list[float]) -> int:
         msg_id = int(p[0])
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._send_autopilot_version()
-            return mavlink.MAV_RESULT_ACCEPTED
+            return RESULT_ACCEPTED
         if msg_id in DEFAULT_INTERVALS_S:
             self._emit(msg_id)
-            return mavlink.MAV_RESULT_ACCEPTED
-        return mavlink.MAV_RESULT_UNSUPPORTED
+            return RESULT_ACCEPTED
+        return RESULT_UNSUPPORTED
 
     def _cmd_capabilities(self, p: list[float]) -> int:
         self._send_autopilot_version()
-        return mavlink.MAV_RESULT_ACCEPTED
+        return RESULT_ACCEPTED
 
     def _send_autopilot_version(self) -> None:
         caps = (
@@ -774,7 +782,9 @@ class Px4Emulator:
         self.battery_fraction = max(0.0, self.battery_fraction)
 
     def _battery_reading(self) -> float:
-        return min(self.battery_fraction, 0.10) if self.faults.low_battery else self.battery_fraction
+        if self.faults.low_battery:
+            return min(self.battery_fraction, 0.10)
+        return self.battery_fraction
 
     # ---- telemetry ----------------------------------------------------------------------
 
@@ -807,15 +817,15 @@ class Px4Emulator:
 
     def landed_state(self) -> int:
         if self.landed:
-            return mavlink.MAV_LANDED_STATE_ON_GROUND
+            return LANDED_STATE_ON_GROUND
         if self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.TAKEOFF:
-            return mavlink.MAV_LANDED_STATE_TAKEOFF
+            return LANDED_STATE_TAKEOFF
         if self.main_mode == MainMode.AUTO and (
             self.sub_mode == AutoMode.LAND
             or (self.sub_mode == AutoMode.RTL and self._rtl_phase == "descend")
         ):
-            return mavlink.MAV_LANDED_STATE_LANDING
-        return mavlink.MAV_LANDED_STATE_IN_AIR
+            return LANDED_STATE_LANDING
+        return LANDED_STATE_IN_AIR
 
     def _emit(self, msg_id: int) -> None:
         k = self.airframe.kinematics()

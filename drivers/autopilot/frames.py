@@ -12,13 +12,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+import numpy.typing as npt
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 """A unit quaternion as (w, x, y, z), MAVLink's order."""
 Mat3 = tuple[Vec3, Vec3, Vec3]
+VecLike = Sequence[float] | npt.NDArray[np.float64]
 
 
-def enu_to_ned(p_e: Sequence[float], home_e: Sequence[float] = (0.0, 0.0, 0.0)) -> Vec3:
+def enu_to_ned(p_e: VecLike, home_e: VecLike = (0.0, 0.0, 0.0)) -> Vec3:
     """A point in {E} as PX4 local NED relative to the home point."""
     return (
         float(p_e[1] - home_e[1]),
@@ -27,7 +31,7 @@ def enu_to_ned(p_e: Sequence[float], home_e: Sequence[float] = (0.0, 0.0, 0.0)) 
     )
 
 
-def ned_to_enu(p_ned: Sequence[float], home_e: Sequence[float] = (0.0, 0.0, 0.0)) -> Vec3:
+def ned_to_enu(p_ned: VecLike, home_e: VecLike = (0.0, 0.0, 0.0)) -> Vec3:
     """A PX4 local NED point (relative to home) as a point in {E}."""
     return (
         float(p_ned[1] + home_e[0]),
@@ -36,12 +40,12 @@ def ned_to_enu(p_ned: Sequence[float], home_e: Sequence[float] = (0.0, 0.0, 0.0)
     )
 
 
-def enu_to_ned_vector(v_e: Sequence[float]) -> Vec3:
+def enu_to_ned_vector(v_e: VecLike) -> Vec3:
     """A free vector (velocity, acceleration) in {E} as NED."""
     return (float(v_e[1]), float(v_e[0]), float(-v_e[2]))
 
 
-def ned_to_enu_vector(v_ned: Sequence[float]) -> Vec3:
+def ned_to_enu_vector(v_ned: VecLike) -> Vec3:
     return (float(v_ned[1]), float(v_ned[0]), float(-v_ned[2]))
 
 
@@ -90,20 +94,20 @@ _FLU_TO_FRD: Mat3 = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 """Both are their own inverse."""
 
 
-def rpy_flu_enu_to_frd_ned(rpy_e: Sequence[float]) -> Vec3:
+def rpy_flu_enu_to_frd_ned(rpy_e: VecLike) -> Vec3:
     """Body FLU attitude in {E} → body FRD attitude in NED (PX4's ATTITUDE)."""
     r_e_b = rotation_from_rpy(rpy_e[0], rpy_e[1], rpy_e[2])
     r_ned_frd = _matmul(_matmul(_ENU_TO_NED, r_e_b), _FLU_TO_FRD)
     return rpy_from_rotation(r_ned_frd)
 
 
-def rpy_frd_ned_to_flu_enu(rpy_ned: Sequence[float]) -> Vec3:
+def rpy_frd_ned_to_flu_enu(rpy_ned: VecLike) -> Vec3:
     r_ned_frd = rotation_from_rpy(rpy_ned[0], rpy_ned[1], rpy_ned[2])
     r_e_b = _matmul(_matmul(_ENU_TO_NED, r_ned_frd), _FLU_TO_FRD)
     return rpy_from_rotation(r_e_b)
 
 
-def body_rates_flu_to_frd(rates_flu: Sequence[float]) -> Vec3:
+def body_rates_flu_to_frd(rates_flu: VecLike) -> Vec3:
     return (float(rates_flu[0]), float(-rates_flu[1]), float(-rates_flu[2]))
 
 
@@ -120,7 +124,7 @@ def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> Quat:
     )
 
 
-def rpy_from_quaternion(q: Sequence[float]) -> Vec3:
+def rpy_from_quaternion(q: VecLike) -> Vec3:
     w, x, y, z = (float(c) for c in q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
@@ -132,9 +136,9 @@ EARTH_RADIUS_M = 6_378_137.0
 
 
 def ned_to_geodetic(
-    p_ned: Sequence[float], home_lat_deg: float, home_lon_deg: float, home_alt_m: float
+    p_ned: VecLike, home_lat_deg: float, home_lon_deg: float, home_alt_m: float
 ) -> tuple[float, float, float]:
-    """Flat-earth projection of a local NED point around the home point (for GLOBAL_POSITION_INT)."""
+    """Flat-earth projection of a local NED point around home (for GLOBAL_POSITION_INT)."""
     lat = home_lat_deg + math.degrees(p_ned[0] / EARTH_RADIUS_M)
     lon = home_lon_deg + math.degrees(
         p_ned[1] / (EARTH_RADIUS_M * math.cos(math.radians(home_lat_deg)))

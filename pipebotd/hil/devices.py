@@ -7,7 +7,7 @@ served on a pty (``PtyDevice``); the autopilot on UDP (``UdpDevice``).
 from __future__ import annotations
 
 import random
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -36,7 +36,7 @@ class UdpDevice:
     name: str
     url: str
     """The URL a client uses to reach it (e.g. ``udpin://127.0.0.1:14540`` for MAVSDK)."""
-    run: Callable[[], Awaitable[None]]
+    run: Callable[[], Coroutine[Any, Any, None]]
     faults: Faults
     extra: dict[str, Any] = field(default_factory=dict)
 

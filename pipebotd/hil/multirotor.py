@@ -117,8 +117,10 @@ class Hexarotor:
         self.omega_sq = np.zeros(6)
         """Ω_i² of the last step, for telemetry and tests."""
         self.touchdown_speed_m_s = 0.0
-        self.vel_pid = [Pid(3.0, 6.0, 0.05, 1.0), Pid(3.0, 6.0, 0.05, 1.0), Pid(4.0, 2.0, 0.0, 1.0)]
-        self.rate_pid = [Pid(18.0, 2.0, 0.02, 0.3), Pid(18.0, 2.0, 0.02, 0.3), Pid(8.0, 4.0, 0.0, 0.3)]
+        # Eq. 19 gains per axis (x, y, z in {E}; roll, pitch, yaw rates).
+        self.vel_pid = [Pid(3.0, 6.0, 0.05), Pid(3.0, 6.0, 0.05), Pid(4.0, 2.0, 0.0)]
+        self.rate_pid = [Pid(18.0, 2.0, 0.02, 0.3), Pid(18.0, 2.0, 0.02, 0.3),
+                         Pid(8.0, 4.0, 0.0, 0.3)]
         self.k_pos_xy = 0.95
         self.k_pos_z = 1.5
         self.k_att = (6.0, 6.0, 2.8)
