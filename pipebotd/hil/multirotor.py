@@ -55,6 +55,8 @@ class HexarotorParams:
     max_speed_xy_m_s: float = 2.0
     max_speed_up_m_s: float = 1.5
     max_speed_down_m_s: float = 1.0
+    max_yaw_rate_rad_s: float = 0.8
+    """PX4's MPC_YAWRAUTO_MAX (45°/s): the yaw torque available (~0.4 N·m) cannot do more."""
     substep_s: float = 0.0025
 
 
@@ -123,7 +125,7 @@ class Hexarotor:
                          Pid(8.0, 4.0, 0.0, 0.3)]
         self.k_pos_xy = 0.95
         self.k_pos_z = 1.5
-        self.k_att = (6.0, 6.0, 2.8)
+        self.k_att = (6.0, 6.0, 2.0)
         self.time_in_air_s = 0.0
         self._settle_on_support(world)
 
@@ -285,11 +287,12 @@ class Hexarotor:
         roll_sp = math.atan2(-fy, math.hypot(fx, f[2]))
         thrust = float(np.linalg.norm(f))
         errors = (roll_sp - roll, pitch_sp - pitch, wrap_pi(yaw_sp - yaw))
-        rate_sp = [max(-3.0, min(3.0, self.k_att[i] * errors[i])) for i in range(3)]
+        limits = (3.0, 3.0, self.p.max_yaw_rate_rad_s)
+        rate_sp = [max(-limits[i], min(limits[i], self.k_att[i] * errors[i])) for i in range(3)]
         alpha = np.array([self.rate_pid[i].update(rate_sp[i] - float(rates[i]), h)
                           for i in range(3)])
         torque = alpha * self.inertia
         # Roll and pitch before yaw: the rotors' yaw authority is small (C_D ≪ d·C_T).
         torque[:2] = np.clip(torque[:2], -3.0, 3.0)
-        torque[2] = max(-0.3, min(0.3, float(torque[2])))
+        torque[2] = max(-0.4, min(0.4, float(torque[2])))
         return thrust, torque
