@@ -31,13 +31,14 @@ class Rig:
         return {t for t, _ in self.seen}
 
 
-async def physics(world: World, hz: float = 100.0) -> None:
+async def physics(world: World, hz: float = 100.0, speedup: float = 1.0) -> None:
+    """The world's clock; ``speedup`` > 1 flies faster than wall time (PX4's timers are not)."""
     loop = asyncio.get_running_loop()
     last = loop.time()
     while True:
         await asyncio.sleep(1.0 / hz)
         now = loop.time()
-        world.step(min(now - last, 0.05))
+        world.step(min(now - last, 0.05) * speedup)
         last = now
 
 
@@ -57,6 +58,7 @@ async def flying_rig(
     watchdog_s: float = 0.5,
     record_mavlink: bool = True,
     heartbeat_hz: float = 5.0,
+    speedup: float = 2.0,
 ) -> AsyncIterator[Rig]:
     world = World(scenario)
     guidance = Guidance()
@@ -77,7 +79,7 @@ async def flying_rig(
     async with asyncio.TaskGroup() as tg:
         tasks = [
             tg.create_task(px4.run(), name="px4"),
-            tg.create_task(physics(world), name="physics"),
+            tg.create_task(physics(world, speedup=speedup), name="physics"),
             tg.create_task(rig.link.run(), name="link"),
         ]
         try:

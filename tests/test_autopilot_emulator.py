@@ -126,7 +126,7 @@ def test_custom_mode_encoding_matches_px4() -> None:
 
 async def test_a_ground_station_sees_a_px4_hexarotor(paper_scenario: Scenario,
                                                      udp_port: int) -> None:
-    async with emulated_px4(paper_scenario, udp_port) as (px4, world, gcs):
+    async with emulated_px4(paper_scenario, udp_port) as (px4, _world, gcs):
         hb = await gcs.next("HEARTBEAT")
         assert (hb.type, hb.autopilot) == (13, 12)
         assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
@@ -151,7 +151,7 @@ async def test_a_ground_station_sees_a_px4_hexarotor(paper_scenario: Scenario,
 
 async def test_commands_are_acked_to_the_requester_and_idempotent(paper_scenario: Scenario,
                                                                  udp_port: int) -> None:
-    async with emulated_px4(paper_scenario, udp_port) as (px4, world, gcs):
+    async with emulated_px4(paper_scenario, udp_port) as (px4, _world, gcs):
         for _ in range(2):  # MAVSDK resends a command when the ACK is slow
             ack = await gcs.command(400, 1.0)
             assert ack.result == 0
@@ -171,7 +171,7 @@ async def test_commands_are_acked_to_the_requester_and_idempotent(paper_scenario
 
 async def test_health_failure_denies_arming_unless_forced(paper_scenario: Scenario,
                                                           udp_port: int) -> None:
-    async with emulated_px4(paper_scenario, udp_port) as (px4, world, gcs):
+    async with emulated_px4(paper_scenario, udp_port) as (px4, _world, gcs):
         px4.faults.update({"health_failure": True})
         n = len(gcs.by_type["SYS_STATUS"])
         status = await gcs.next("SYS_STATUS", after=n + 1)  # one may be in flight

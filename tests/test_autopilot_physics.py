@@ -51,7 +51,7 @@ def test_pid_is_eq_19() -> None:
 
 
 def test_starts_resting_on_the_ground_at_base_height(paper_scenario: Scenario) -> None:
-    world, guidance, hexa = rig(paper_scenario)
+    world, _guidance, hexa = rig(paper_scenario)
     fly(world, 1.0)
     v = world.vehicle
     assert v.contact == "ground" and v.array_index is None
@@ -101,7 +101,7 @@ def test_lands_on_the_top_of_an_array(paper_scenario: Scenario) -> None:
 
 
 def test_rolling_off_the_end_falls_to_the_ground(paper_scenario: Scenario) -> None:
-    world, guidance, hexa = rig(paper_scenario)
+    world, _guidance, hexa = rig(paper_scenario)
     v = world.vehicle
     v.position_e[:] = [4.9, 4.0, 1.5 + hexa.p.base_height_m]
     v.contact, v.array_index = "array", 0

@@ -257,6 +257,8 @@ class AutopilotLink:
         self.pilot_in_control = False
         self.watchdog_trips = 0
         self.setpoints_sent = 0
+        self.setpoints_set = 0
+        """Setpoints the producer gave; those not sent were coalesced into a newer one."""
         self.samples_received = 0
 
     # ---- state ------------------------------------------------------------------------------
@@ -318,7 +320,11 @@ class AutopilotLink:
                 self._event("connect_failed", f"{self.url}: {exc}", "error")
                 await asyncio.sleep(self.connect_timeout_s)
             finally:
-                self._set_connected(False)
+                if self._connected:
+                    self._connected = False
+                    self._offboard_engaged = False
+                    self.publish(f"{DEVICE}/link", LinkState(time.monotonic_ns(), False))
+                    self._event("closed", f"link to {self.url} closed")
                 self._ready.clear()
                 self._action = self._offboard = self._telemetry = self._mocap = None
                 self._mavsdk = None
@@ -591,12 +597,14 @@ class AutopilotLink:
         """The controller's latest position setpoint; refreshes the watchdog. Never blocks."""
         self._setpoint = _Setpoint("position_ned", (north_m, east_m, down_m, yaw_rad),
                                    time.monotonic_ns())
+        self.setpoints_set += 1
         self._setpoint_fresh.set()
 
     def set_velocity_setpoint_ned(self, north_m_s: float, east_m_s: float, down_m_s: float,
                                   yaw_rad: float) -> None:
         self._setpoint = _Setpoint("velocity_ned", (north_m_s, east_m_s, down_m_s, yaw_rad),
                                    time.monotonic_ns())
+        self.setpoints_set += 1
         self._setpoint_fresh.set()
 
     def _setpoint_age_s(self) -> float:
@@ -619,7 +627,7 @@ class AutopilotLink:
             now, sp.kind, n, e, d, yaw, (now - sp.t_mono_ns) * 1e-9))
 
     async def _setpoint_streamer(self) -> None:
-        """Send each fresh setpoint at once (at most at the configured rate); trip the watchdog."""
+        """Send each fresh setpoint at once; check the watchdog at the configured rate."""
         last_sent: _Setpoint | None = None
         while True:
             with contextlib.suppress(TimeoutError):
@@ -633,15 +641,13 @@ class AutopilotLink:
                 continue
             sp = self._setpoint
             if sp is not None and sp is not last_sent:
-                t0 = time.monotonic()
+                # At once, not on a tick: each await hands over to MAVSDK; a producer faster
+                # than that is coalesced to its latest setpoint.
                 try:
                     await self._send_setpoint(sp)
                 except MavsdkError as exc:
                     self._event("setpoint_failed", str(exc), "warning")
                 last_sent = sp
-                rest = self.setpoint_period_s - (time.monotonic() - t0)
-                if rest > 0:
-                    await asyncio.sleep(rest)
 
     async def _trip_watchdog(self) -> None:
         self.watchdog_trips += 1
