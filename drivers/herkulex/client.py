@@ -1,0 +1,508 @@
+"""The HerkuleX chain as the controllers see it: one async client per daisy chain.
+
+The chain is half duplex: one transaction at a time (:class:`ChainArbiter`, a
+lock whose waiters queue by priority, so :meth:`HerkulexBus.emergency_torque_off`
+is the next thing on the wire, at most one request timeout late). A request
+registers its future before the bytes go out and waits under ``asyncio.timeout``;
+replies are matched by servo ID and ACK command. The client knows every servo's
+ACK policy (RAM 1; it tracks its own writes to it) and never waits for a reply
+the policy will not send; broadcasts get none. Reads and STAT are retried up to
+``retries`` times; writes and jogs are not (a jog restarts its profile). A
+disconnect fails every pending request at once; :meth:`run` keeps the port open
+and reopens it when it comes back.
+
+Published: every frame in and out as :class:`RawFrame` on ``herkulex/raw``
+(skipped garbage and bad packets included, with a note), each ACK's status on
+``herkulex/status`` (:class:`ServoStatus`), each decoded reading on
+``herkulex/state`` (:class:`ServoReading`), and events on ``herkulex/event``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import heapq
+import itertools
+import time
+from collections.abc import AsyncIterator, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
+from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.transport import SerialLink
+from drivers.herkulex.codec import (
+    ACK_OFFSET,
+    BROADCAST_ID,
+    DRS_0101,
+    TICK_S,
+    Ack,
+    AckPolicy,
+    BadChecksum,
+    Garbage,
+    HerkulexCodecError,
+    JogFlag,
+    Packet,
+    PacketReader,
+    Ram,
+    ReadAck,
+    RegisterRead,
+    RegisterWrite,
+    Request,
+    ServoModel,
+    SJog,
+    SJogEntry,
+    Stat,
+    StatusDetail,
+    StatusError,
+    TorqueMode,
+    decode,
+    playtime_ticks,
+)
+
+
+class HerkulexError(DriverError):
+    """Root of the HerkuleX client's errors."""
+
+
+class HerkulexTimeout(DeviceTimeout, HerkulexError):
+    """A servo did not answer (after the retries allowed)."""
+
+
+class HerkulexNotConnected(NotConnected, HerkulexError):
+    """The chain's port is closed or was lost while waiting."""
+
+
+class HerkulexReplyError(HerkulexError):
+    """A reply came back corrupted (bad checksum or malformed) and was not retried."""
+
+
+@dataclass(frozen=True, slots=True)
+class ServoStatus:
+    """Status error and detail from any ACK (topic ``herkulex/status``)."""
+
+    device: str
+    servo_id: int
+    joint: str | None
+    status_error: int
+    status_detail: int
+    t_mono_ns: int
+
+    @property
+    def errors(self) -> StatusError:
+        return StatusError(self.status_error)
+
+    @property
+    def detail(self) -> StatusDetail:
+        return StatusDetail(self.status_detail)
+
+    @property
+    def moving(self) -> bool:
+        return bool(self.status_detail & StatusDetail.MOVING)
+
+    @property
+    def in_position(self) -> bool:
+        return bool(self.status_detail & StatusDetail.IN_POSITION)
+
+    @property
+    def motor_on(self) -> bool:
+        return bool(self.status_detail & StatusDetail.MOTOR_ON)
+
+    @property
+    def overloaded(self) -> bool:
+        return bool(self.status_error & StatusError.OVERLOAD)
+
+
+Quantity = Literal["position", "speed", "pwm"]
+
+
+@dataclass(frozen=True, slots=True)
+class ServoReading:
+    """A decoded register reading (topic ``herkulex/state``); ``value`` in rad, rad/s or PWM."""
+
+    device: str
+    servo_id: int
+    joint: str | None
+    quantity: Quantity
+    raw: int
+    value: float
+    t_mono_ns: int
+
+
+class ChainArbiter:
+    """A lock for a half-duplex chain whose waiters are served by priority, then FIFO."""
+
+    def __init__(self) -> None:
+        self._busy = False
+        self._waiters: list[tuple[int, int, asyncio.Future[None]]] = []
+        self._seq = itertools.count()
+
+    async def acquire(self, priority: bool = False) -> None:
+        if not self._busy and not self._waiters:
+            self._busy = True
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._waiters, (0 if priority else 1, next(self._seq), fut))
+        try:
+            await fut
+        except asyncio.CancelledError:
+            if fut.done() and not fut.cancelled():
+                self.release()  # handed over just as we were cancelled: pass it on
+            raise
+
+    def release(self) -> None:
+        while self._waiters:
+            _, _, fut = heapq.heappop(self._waiters)
+            if not fut.done():
+                fut.set_result(None)
+                return
+        self._busy = False
+
+    @contextlib.asynccontextmanager
+    async def hold(self, priority: bool = False) -> AsyncIterator[None]:
+        await self.acquire(priority)
+        try:
+            yield
+        finally:
+            self.release()
+
+
+Severity = Literal["debug", "info", "warning", "error"]
+TorqueArg = TorqueMode | Literal["on", "off", "free", "brake"]
+_TORQUE_NAMES = {
+    "on": TorqueMode.ON,
+    "off": TorqueMode.FREE,
+    "free": TorqueMode.FREE,
+    "brake": TorqueMode.BRAKE,
+}
+
+
+class HerkulexBus:
+    """One HerkuleX daisy chain on one serial port."""
+
+    def __init__(
+        self,
+        url: str,
+        baud: int = 115200,
+        *,
+        publish: Publish = discard,
+        request_timeout_s: float = 0.05,
+        retries: int = 2,
+        joints: Mapping[str, int] | None = None,
+        models: Mapping[int, ServoModel] | None = None,
+        ack_policy: AckPolicy = AckPolicy.READS,
+        reconnect_interval_s: float = 0.5,
+        device: str = "herkulex",
+    ) -> None:
+        self.device = device
+        self.publish = publish
+        self.request_timeout_s = request_timeout_s
+        self.retries = retries
+        self.joints: dict[str, int] = dict(joints or {})
+        self._names = {sid: name for name, sid in self.joints.items()}
+        self.models: dict[int, ServoModel] = dict(models or {})
+        self.default_ack_policy = ack_policy
+        self.ack_policy: dict[int, AckPolicy] = {}
+        self.link = SerialLink(
+            device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
+        )
+        self.reader = PacketReader()
+        self.arbiter = ChainArbiter()
+        self._pending: tuple[int, int, asyncio.Future[Packet]] | None = None
+        self.timeouts = 0
+        self.retries_done = 0
+        self.late_replies = 0
+        self.bad_packets = 0
+        self.consecutive_timeouts = 0
+        self.silent_after = 3
+        """After this many silent requests in a row a ``chain_silent`` event is published."""
+
+    # ------------------------------------------------------------------ link
+    @property
+    def connected(self) -> bool:
+        return self.link.connected
+
+    async def run(self) -> None:
+        """Keep the port open for the life of the daemon (one long-lived task)."""
+        await self.link.run()
+
+    async def wait_connected(self, timeout_s: float) -> None:
+        await self.link.wait_connected(timeout_s)
+
+    def model(self, servo_id: int) -> ServoModel:
+        return self.models.get(servo_id, DRS_0101)
+
+    def joint_id(self, name: str) -> int:
+        try:
+            return self.joints[name]
+        except KeyError:
+            known = sorted(self.joints)
+            raise KeyError(f"{self.device}: no joint {name!r}; known {known}") from None
+
+    def _event(self, kind: str, detail: str, severity: Severity = "info") -> None:
+        self.publish(f"{self.device}/event", DeviceEvent(self.device, kind, detail, severity))
+
+    def _on_state(self, up: bool) -> None:
+        if not up:
+            self._fail_pending(HerkulexNotConnected(f"{self.device}: port lost"))
+            leftover = self.reader.flush()
+            if leftover:
+                self._raw("rx", leftover, "partial packet at disconnect")
+
+    def _fail_pending(self, exc: Exception) -> None:
+        if self._pending is not None and not self._pending[2].done():
+            self._pending[2].set_exception(exc)
+
+    def _raw(self, direction: Literal["tx", "rx"], data: bytes, note: str = "") -> None:
+        self.publish(f"{self.device}/raw", RawFrame.of(self.device, direction, data, note))
+
+    def _on_data(self, data: bytes) -> None:
+        for item in self.reader.feed(data):
+            if isinstance(item, Garbage):
+                self._raw("rx", item.data, "garbage")
+                self._event("garbage", f"{len(item.data)} bytes skipped", "debug")
+                continue
+            if isinstance(item, BadChecksum):
+                self.bad_packets += 1
+                self._raw("rx", item.data, "bad checksum")
+                self._event("bad_checksum", item.data.hex(), "warning")
+                pend = self._pending
+                if pend is not None and pend[0] == item.pid and not pend[2].done():
+                    pend[2].set_exception(
+                        HerkulexReplyError(f"{self.device}: reply from {item.pid} corrupted")
+                    )
+                continue
+            self._raw("rx", item.to_bytes())
+            pend = self._pending
+            if pend is not None and (item.pid, item.cmd) == pend[:2] and not pend[2].done():
+                pend[2].set_result(item)
+            else:
+                self.late_replies += 1
+                self._event("unexpected_reply", item.to_bytes().hex(), "warning")
+
+    # ----------------------------------------------------------- transactions
+    def expects_reply(self, request: Request) -> bool:
+        pid = request.to_packet().pid
+        if pid == BROADCAST_ID:
+            return False
+        if isinstance(request, Stat):
+            return True
+        policy = self.ack_policy.get(pid, self.default_ack_policy)
+        if isinstance(request, RegisterRead):
+            return policy >= AckPolicy.READS
+        return policy >= AckPolicy.ALWAYS
+
+    async def request(self, request: Request, *, priority: bool = False) -> ReadAck | Ack | None:
+        """Send one request; the decoded ACK, or ``None`` when no ACK will come."""
+        idempotent = isinstance(request, RegisterRead | Stat | RegisterWrite)
+        attempts = 1 + (self.retries if idempotent else 0)
+        last: Exception | None = None
+        for attempt in range(attempts):
+            if attempt:
+                self.retries_done += 1
+                self._event("retry", f"{type(request).__name__} attempt {attempt + 1}: {last}")
+            try:
+                return await self._transact(request, priority)
+            except (HerkulexTimeout, HerkulexReplyError) as exc:
+                last = exc
+        assert last is not None
+        raise last
+
+    async def _transact(self, request: Request, priority: bool) -> ReadAck | Ack | None:
+        packet = request.to_packet()
+        frame = packet.to_bytes()
+        want = self.expects_reply(request)
+        await self.arbiter.acquire(priority)
+        try:
+            if not self.link.connected:
+                raise HerkulexNotConnected(f"{self.device}: port {self.link.url} is not open")
+            fut: asyncio.Future[Packet] | None = None
+            if want:
+                fut = asyncio.get_running_loop().create_future()
+                self._pending = (packet.pid, packet.cmd + ACK_OFFSET, fut)
+            self._raw("tx", frame)
+            try:
+                self.link.write(frame)
+            except NotConnected as exc:
+                raise HerkulexNotConnected(str(exc)) from exc
+            if isinstance(request, RegisterWrite) and request.memory == "ram":
+                self._note_policy_write(packet.pid, request)
+            if fut is None:
+                return None
+            try:
+                async with asyncio.timeout(self.request_timeout_s):
+                    reply = await fut
+            except TimeoutError:
+                self.timeouts += 1
+                self.consecutive_timeouts += 1
+                leftover = self.reader.flush()
+                if leftover:
+                    self._raw("rx", leftover, "partial packet at timeout")
+                if self.consecutive_timeouts == self.silent_after:
+                    self._event("chain_silent", f"{self.silent_after} requests unanswered", "error")
+                raise HerkulexTimeout(
+                    f"{self.device}: servo {packet.pid} did not answer "
+                    f"{type(request).__name__} in {self.request_timeout_s * 1000:.0f} ms"
+                ) from None
+            self.consecutive_timeouts = 0
+            try:
+                msg = decode(reply)
+            except HerkulexCodecError as exc:
+                raise HerkulexReplyError(f"{self.device}: malformed reply: {exc}") from exc
+            assert isinstance(msg, ReadAck | Ack)
+            self.publish(
+                f"{self.device}/status",
+                ServoStatus(
+                    self.device,
+                    msg.pid,
+                    self._names.get(msg.pid),
+                    msg.status_error,
+                    msg.status_detail,
+                    time.monotonic_ns(),
+                ),
+            )
+            return msg
+        finally:
+            self._pending = None
+            self.arbiter.release()
+
+    def _note_policy_write(self, pid: int, w: RegisterWrite) -> None:
+        if w.addr <= Ram.ACK_POLICY < w.addr + len(w.data):
+            value = AckPolicy(min(2, w.data[Ram.ACK_POLICY - w.addr]))
+            for sid in self.joints.values() if pid == BROADCAST_ID else (pid,):
+                self.ack_policy[sid] = value
+
+    # ------------------------------------------------------------- registers
+    async def read_ram(self, servo_id: int, addr: int, length: int) -> ReadAck:
+        reply = await self.request(RegisterRead(servo_id, addr, length))
+        if not isinstance(reply, ReadAck):
+            raise HerkulexError(
+                f"{self.device}: ACK policy of servo {servo_id} sends no read replies"
+            )
+        if reply.addr != addr or len(reply.data) != length:
+            raise HerkulexReplyError(
+                f"{self.device}: read reply {reply.addr}/{len(reply.data)}, asked {addr}/{length}"
+            )
+        return reply
+
+    async def write_ram(self, servo_id: int, addr: int, data: bytes) -> Ack | None:
+        reply = await self.request(RegisterWrite(servo_id, addr, data))
+        return reply if isinstance(reply, Ack) else None
+
+    async def set_ack_policy(self, servo_id: int, policy: AckPolicy) -> None:
+        await self.write_ram(servo_id, Ram.ACK_POLICY, bytes((policy,)))
+
+    # --------------------------------------------------------- servo commands
+    async def torque(self, ids: int | Iterable[int], mode: TorqueArg) -> None:
+        """Torque on (0x60), off/free (0x00) or brake (0x40) on each servo (BROADCAST_ID ok)."""
+        value = _TORQUE_NAMES[mode] if isinstance(mode, str) else TorqueMode(mode)
+        for sid in [ids] if isinstance(ids, int) else list(ids):
+            await self.write_ram(sid, Ram.TORQUE_CONTROL, bytes((value,)))
+
+    async def s_jog(
+        self,
+        goals: Mapping[int, int],
+        playtime_ticks: int,
+        flags: JogFlag = JogFlag.GREEN,
+    ) -> None:
+        """One synchronised jog: goal counts per servo ID, one playtime (11.2 ms ticks)."""
+        entries = tuple(
+            SJogEntry(sid, self._clamp(sid, counts), int(flags)) for sid, counts in goals.items()
+        )
+        await self.request(SJog(playtime_ticks, entries))
+
+    async def s_jog_rad(
+        self, goals_rad: Mapping[int, float], playtime_s: float, flags: JogFlag = JogFlag.GREEN
+    ) -> None:
+        goals = {sid: self.model(sid).rad_to_counts(q) for sid, q in goals_rad.items()}
+        await self.s_jog(goals, playtime_ticks(playtime_s), flags)
+
+    async def move_joints(
+        self, goals_rad: Mapping[str, float], playtime_s: float, flags: JogFlag = JogFlag.GREEN
+    ) -> None:
+        """Joint names → radians, reached together at the end of ``playtime_s``."""
+        await self.s_jog_rad({self.joint_id(n): q for n, q in goals_rad.items()}, playtime_s, flags)
+
+    def _clamp(self, sid: int, counts: int) -> int:
+        return max(0, min(self.model(sid).max_count, int(counts)))
+
+    async def read_position(self, servo_id: int) -> int:
+        """Calibrated position (RAM 58) in counts."""
+        reply = await self.read_ram(servo_id, Ram.CALIBRATED_POSITION, 2)
+        model = self.model(servo_id)
+        counts = reply.u16() & model.position_mask
+        self._reading(servo_id, "position", counts, model.counts_to_rad(counts))
+        return counts
+
+    async def read_position_rad(self, servo_id: int) -> float:
+        return self.model(servo_id).counts_to_rad(await self.read_position(servo_id))
+
+    async def read_positions(self, ids: Iterable[int]) -> dict[int, int]:
+        return {sid: await self.read_position(sid) for sid in ids}
+
+    async def read_joint_positions(self, names: Iterable[str] | None = None) -> dict[str, float]:
+        """Joint names → radians (all configured joints by default)."""
+        out: dict[str, float] = {}
+        for n in names if names is not None else list(self.joints):
+            out[n] = await self.read_position_rad(self.joint_id(n))
+        return out
+
+    async def read_speed(self, servo_id: int) -> float:
+        """Differential position (RAM 62, counts per 11.2 ms tick) as rad/s."""
+        reply = await self.read_ram(servo_id, Ram.DIFFERENTIAL_POSITION, 2)
+        raw = reply.i16()
+        value = raw * self.model(servo_id).rad_per_count() / TICK_S
+        self._reading(servo_id, "speed", raw, value)
+        return value
+
+    async def read_pwm(self, servo_id: int) -> int:
+        """Signed PWM (RAM 64), −1023…1023: the load estimate used against collisions."""
+        reply = await self.read_ram(servo_id, Ram.PWM, 2)
+        raw = reply.i16()
+        self._reading(servo_id, "pwm", raw, float(raw))
+        return raw
+
+    async def read_status(self, servo_id: int) -> ServoStatus:
+        """STAT (always answered whatever the ACK policy)."""
+        reply = await self.request(Stat(servo_id))
+        assert isinstance(reply, Ack)
+        return ServoStatus(
+            self.device,
+            servo_id,
+            self._names.get(servo_id),
+            reply.status_error,
+            reply.status_detail,
+            time.monotonic_ns(),
+        )
+
+    async def clear_errors(self, servo_id: int) -> None:
+        """Clear RAM 48–49 (after an overload, torque stays off until :meth:`torque` 'on')."""
+        await self.write_ram(servo_id, Ram.STATUS_ERROR, b"\x00\x00")
+
+    async def emergency_torque_off(self, repeats: int = 2) -> None:
+        """Broadcast torque free, ahead of every queued request (sent ``repeats`` times)."""
+        self._event("emergency_torque_off", "broadcast RAM 52 = 0x00", "warning")
+        write = RegisterWrite(BROADCAST_ID, Ram.TORQUE_CONTROL, bytes((TorqueMode.FREE,)))
+        for _ in range(repeats):
+            await self._transact(write, priority=True)
+
+    def _reading(self, sid: int, quantity: Quantity, raw: int, value: float) -> None:
+        self.publish(
+            f"{self.device}/state",
+            ServoReading(
+                self.device, sid, self._names.get(sid), quantity, raw, value, time.monotonic_ns()
+            ),
+        )
+
+
+__all__ = [
+    "ChainArbiter",
+    "HerkulexBus",
+    "HerkulexError",
+    "HerkulexNotConnected",
+    "HerkulexReplyError",
+    "HerkulexTimeout",
+    "LinkError",
+    "ServoReading",
+    "ServoStatus",
+]
