@@ -129,6 +129,21 @@ class ServoReading:
     t_mono_ns: int
 
 
+class ChainLink(SerialLink):
+    """:class:`SerialLink` that survives the loss of a port serial_asyncio already closed.
+
+    ``SerialLink._drop`` aborts the transport; once serial_asyncio has called
+    ``connection_lost`` its ``abort()`` raises (its loop is gone), which would end
+    :meth:`run`. Here the abort is skipped for a transport that is already closing.
+    """
+
+    def _drop(self) -> None:
+        transport = self._transport
+        if transport is not None and transport.is_closing():
+            self._transport = None
+        super()._drop()
+
+
 class ChainArbiter:
     """A lock for a half-duplex chain whose waiters are served by priority, then FIFO."""
 
@@ -203,13 +218,14 @@ class HerkulexBus:
         self.models: dict[int, ServoModel] = dict(models or {})
         self.default_ack_policy = ack_policy
         self.ack_policy: dict[int, AckPolicy] = {}
-        self.link = SerialLink(
+        self.link = ChainLink(
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
         self.reader = PacketReader()
         self.arbiter = ChainArbiter()
         self._pending: tuple[int, int, asyncio.Future[Packet]] | None = None
         self.timeouts = 0
+        self.bytes_in = 0
         self.retries_done = 0
         self.late_replies = 0
         self.bad_packets = 0
@@ -257,6 +273,7 @@ class HerkulexBus:
         self.publish(f"{self.device}/raw", RawFrame.of(self.device, direction, data, note))
 
     def _on_data(self, data: bytes) -> None:
+        self.bytes_in += len(data)
         for item in self.reader.feed(data):
             if isinstance(item, Garbage):
                 self._raw("rx", item.data, "garbage")

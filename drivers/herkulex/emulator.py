@@ -207,6 +207,7 @@ class ServoSim:
             self.ram[a] = b
         if torque_before != TorqueMode.ON and self.torque == TorqueMode.ON:
             self.hold()
+        self._update_registers()
 
     def hold(self) -> None:
         """Hold where the shaft is (torque on, stop bit)."""
@@ -272,12 +273,15 @@ class ServoSim:
         return self.goal - 0.5 * a * (T - t) ** 2
 
     # --- dynamics
+    def initialise(self, joint: JointLike) -> None:
+        """Start where the world's joint is (rad → counts)."""
+        self.position = self.desired = self.goal = self.profile_start = self._counts(joint.position)
+        self.initialised = True
+        self._update_registers()
+
     def step(self, joint: JointLike, dt_s: float) -> None:
         if not self.initialised:
-            self.position = self.desired = self.goal = self.profile_start = self._counts(
-                joint.position
-            )
-            self.initialised = True
+            self.initialise(joint)
         self.time_s += dt_s
         torque = self.torque
         before = self.position
@@ -367,6 +371,8 @@ class HerkulexEmulator(ByteEmulator):
         self._local: dict[str, _FreeJoint] = {}
         self.reader = PacketReader()
         self.requests_seen = 0
+        for sim in self.servos.values():
+            sim.initialise(self._joint(world, sim.joint))
 
     def _joint(self, world: JointStore | None, name: str) -> JointLike:
         store = world if world is not None else self.world
@@ -415,9 +421,9 @@ class HerkulexEmulator(ByteEmulator):
             return  # another servo's reply echoed on the chain
         unicast = packet.pid != BROADCAST_ID
         for s in targets:
+            policy = s.ram[Ram.ACK_POLICY]  # as it was when the request arrived
             reply = self._execute(s, msg)
             if reply is not None and unicast and s.pid == packet.pid:
-                policy = s.ram[Ram.ACK_POLICY]
                 is_read = isinstance(msg, RegisterRead)
                 if (
                     isinstance(msg, Stat)

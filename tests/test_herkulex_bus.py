@@ -1,0 +1,348 @@
+"""HerkuleX client against the chain emulator over a real pty, in the shared World."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from drivers.common.sink import DeviceEvent, RawFrame
+from drivers.herkulex.client import (
+    HerkulexBus,
+    HerkulexError,
+    HerkulexNotConnected,
+    HerkulexTimeout,
+    ServoReading,
+)
+from drivers.herkulex.codec import (
+    BROADCAST_ID,
+    DRS_0101,
+    AckPolicy,
+    IJog,
+    IJogEntry,
+    JogFlag,
+    Packet,
+    Ram,
+    Stat,
+    StatusDetail,
+    StatusError,
+    TorqueMode,
+)
+from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
+from pipebotd.config.scenario import Scenario
+from pipebotd.hil.pty import PtyPort
+from pipebotd.hil.world import World
+
+JOINTS = {"shoulder_pitch": 1, "shoulder_yaw": 2, "elbow": 3}
+
+
+@dataclass
+class Recorder:
+    messages: list[tuple[str, object]] = field(default_factory=list)
+
+    def __call__(self, topic: str, message: object) -> None:
+        self.messages.append((topic, message))
+
+    def raw(self, direction: str | None = None) -> list[RawFrame]:
+        return [
+            m
+            for t, m in self.messages
+            if isinstance(m, RawFrame) and (direction is None or m.direction == direction)
+        ]
+
+    def events(self, kind: str) -> list[DeviceEvent]:
+        return [m for _, m in self.messages if isinstance(m, DeviceEvent) and m.kind == kind]
+
+
+@dataclass
+class Chain:
+    world: World
+    emulator: HerkulexEmulator
+    port: PtyPort
+    bus: HerkulexBus
+    rec: Recorder
+
+
+async def physics(world: World, period_s: float = 0.005) -> None:
+    loop = asyncio.get_running_loop()
+    last = loop.time()
+    while True:
+        await asyncio.sleep(period_s)
+        now = loop.time()
+        world.step(now - last)
+        last = now
+
+
+@contextlib.asynccontextmanager
+async def chain(
+    directory: Path, scenario: Scenario, timeout_s: float = 0.05, retries: int = 2
+) -> AsyncIterator[Chain]:
+    world = World(scenario)
+    emu = HerkulexEmulator([ServoSim(sid, name) for name, sid in JOINTS.items()], world)
+    world.add(emu)
+    port = PtyPort("herkulex", emu, directory, 115200)
+    port.open()
+    rec = Recorder()
+    bus = HerkulexBus(
+        port.path,
+        115200,
+        publish=rec,
+        request_timeout_s=timeout_s,
+        retries=retries,
+        joints=JOINTS,
+        reconnect_interval_s=0.05,
+    )
+    tasks = [asyncio.create_task(bus.run()), asyncio.create_task(physics(world))]
+    try:
+        await bus.wait_connected(2.0)
+        yield Chain(world, emu, port, bus, rec)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        emu.cancel_pending()
+        port.close()
+
+
+async def test_s_jog_reaches_goals_at_end_of_playtime(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bus = c.bus
+        await bus.torque(JOINTS.values(), "on")
+        start = await bus.read_positions(JOINTS.values())
+        assert start == {1: 512, 2: 512, 3: 512}
+        goals = {1: 612, 2: 412, 3: 700}
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        await bus.s_jog(goals, playtime_ticks=40)  # 448 ms
+        await asyncio.sleep(0.448 / 2 - (loop.time() - t0))
+        mid = await bus.read_position(3)
+        status = await bus.read_status(3)
+        assert status.moving and status.motor_on and not status.in_position
+        assert 512 + 0.25 * 188 < mid < 512 + 0.75 * 188  # trapezoid: halfway at T/2
+        speed = await bus.read_speed(3)
+        assert speed > 0.5  # rad/s, toward the goal
+        await asyncio.sleep(0.448 + 0.05 - (loop.time() - t0))
+        end = await bus.read_positions(goals)
+        for sid, goal in goals.items():
+            assert abs(end[sid] - goal) <= 3
+        status = await bus.read_status(1)
+        assert status.in_position and not status.moving and status.status_error == 0
+        # the world holds the joints in radians
+        elbow = c.world.joint("elbow")
+        assert elbow.position == pytest.approx(DRS_0101.counts_to_rad(700), abs=0.02)
+        assert c.world.joint("shoulder_yaw").position < 0
+        readings = [m for t, m in c.rec.messages if t == "herkulex/state"]
+        assert any(isinstance(r, ServoReading) and r.joint == "elbow" for r in readings)
+
+
+async def test_move_joints_in_radians(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        await c.bus.torque(BROADCAST_ID, "on")
+        await c.bus.move_joints({"shoulder_pitch": 0.3, "elbow": -0.4}, playtime_s=0.2)
+        await asyncio.sleep(0.3)
+        q = await c.bus.read_joint_positions()
+        assert q["shoulder_pitch"] == pytest.approx(0.3, abs=0.01)
+        assert q["elbow"] == pytest.approx(-0.4, abs=0.01)
+        assert q["shoulder_yaw"] == pytest.approx(0.0, abs=0.01)
+
+
+async def test_ack_policy_decides_what_is_awaited(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bus, emu = c.bus, c.emulator
+        sent = emu.replies_sent
+        assert await bus.write_ram(1, Ram.LED_CONTROL, b"\x01") is None  # policy 1: no write ACK
+        assert emu.replies_sent == sent
+        await bus.set_ack_policy(1, AckPolicy.ALWAYS)
+        ack = await bus.write_ram(1, Ram.LED_CONTROL, b"\x02")
+        assert ack is not None and ack.pid == 1
+        await bus.set_ack_policy(2, AckPolicy.NEVER)
+        assert bus.ack_policy[2] == AckPolicy.NEVER
+        with pytest.raises(HerkulexError):
+            await bus.read_position(2)
+        assert (await bus.read_status(2)).servo_id == 2  # STAT always answers
+        assert bus.timeouts == 0
+
+
+async def test_checksum_error_reported_in_status_detail(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bad = bytearray(Stat(2).to_bytes())
+        bad[5] ^= 0x04
+        bad[6] ^= 0x04
+        c.bus.link.write(bytes(bad))  # a corrupted request on the wire
+        await asyncio.sleep(0.02)
+        st = await c.bus.read_status(2)
+        assert st.status_error & StatusError.INVALID_PACKET
+        assert st.status_detail & StatusDetail.CHECKSUM_ERROR
+        await c.bus.clear_errors(2)
+        st = await c.bus.read_status(2)
+        assert st.status_error == 0 and not st.status_detail & StatusDetail.CHECKSUM_ERROR
+        # an unknown command is reported too
+        c.bus.link.write(Packet(2, 0x33).to_bytes())
+        await asyncio.sleep(0.02)
+        assert (await c.bus.read_status(2)).status_detail & StatusDetail.UNKNOWN_COMMAND
+
+
+async def test_blocked_joint_overloads_and_releases_torque(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bus = c.bus
+        await bus.write_ram(3, Ram.OVERLOAD_DETECTION_PERIOD, bytes((15,)))  # 168 ms
+        await bus.torque(JOINTS.values(), "on")
+        elbow = c.world.joint("elbow")
+        elbow.blocked, elbow.blocked_at = True, elbow.position
+        await bus.s_jog({3: 800, 1: 600}, playtime_ticks=10)
+        await asyncio.sleep(0.1)
+        assert abs(await bus.read_pwm(3)) >= 900
+        assert abs(await bus.read_pwm(1)) < 900
+        await asyncio.sleep(0.35)
+        st = await bus.read_status(3)
+        assert st.overloaded and not st.motor_on
+        assert (await bus.read_ram(3, Ram.TORQUE_CONTROL, 1)).data == b"\x00"
+        assert await bus.read_pwm(3) == 0
+        assert await bus.read_position(3) == 512  # held at blocked_at
+        assert elbow.position == pytest.approx(0.0, abs=1e-9)
+        assert not (await bus.read_status(1)).overloaded
+        # torque stays released until the errors are cleared
+        await bus.torque(3, "on")
+        assert (await bus.read_ram(3, Ram.TORQUE_CONTROL, 1)).data == b"\x00"
+        elbow.blocked, elbow.blocked_at = False, None
+        await bus.clear_errors(3)
+        await bus.torque(3, TorqueMode.ON)
+        st = await bus.read_status(3)
+        assert st.motor_on and st.status_error == 0
+
+
+async def test_corrupt_reply_is_retried_and_recorded(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        c.emulator.faults.update({"corrupt_next": 1})
+        assert await c.bus.read_position(1) == 512
+        assert c.bus.retries_done == 1
+        notes = [f.note for f in c.rec.raw("rx")]
+        assert any(n in ("bad checksum", "garbage", "partial packet at timeout") for n in notes)
+        assert c.rec.events("retry")
+
+
+async def test_garbage_and_split_replies(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.2) as c:
+        c.emulator.faults.update({"garbage_next": 5})
+        for _ in range(5):
+            assert await c.bus.read_position(2) == 512
+        c.emulator.faults.update({"split": True})
+        for sid in (1, 2, 3):
+            assert await c.bus.read_position(sid) == 512
+        assert c.bus.timeouts == 0
+        # the recording is complete: every byte received is in a RawFrame
+        rx_bytes = sum(len(f.data_hex) // 2 for f in c.rec.raw("rx"))
+        assert rx_bytes == c.bus.bytes_in - len(c.bus.reader)
+        tx_bytes = sum(len(f.data_hex) // 2 for f in c.rec.raw("tx"))
+        assert tx_bytes == c.emulator.bytes_in
+
+
+async def test_dropped_replies_time_out_after_retries(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=2) as c:
+        c.emulator.faults.update({"drop_reply_prob": 1.0})
+        seen = c.emulator.requests_seen
+        with pytest.raises(HerkulexTimeout):
+            await c.bus.read_position(1)
+        assert c.emulator.requests_seen - seen == 3  # 1 + 2 retries
+        assert c.rec.events("chain_silent")
+        # a non-idempotent request (I_JOG under ACK policy 2) is not retried
+        c.emulator.faults.update({"drop_reply_prob": 0.0})
+        await c.bus.set_ack_policy(1, AckPolicy.ALWAYS)
+        c.emulator.faults.update({"drop_reply_prob": 1.0})
+        await asyncio.sleep(0.02)  # the policy write (no ACK) reaches the servo
+        seen = c.emulator.requests_seen
+        with pytest.raises(HerkulexTimeout):
+            await c.bus.request(IJog((IJogEntry(1, 520, JogFlag.GREEN, 10),), 1))
+        assert c.emulator.requests_seen - seen == 1
+        c.emulator.faults.update({"drop_reply_prob": 0.0})
+        assert await c.bus.read_position(2) == 512
+
+
+async def test_delayed_reply_times_out_and_late_reply_is_logged(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=0) as c:
+        c.emulator.faults.update({"delay_s": 0.06})
+        with pytest.raises(HerkulexTimeout):
+            await c.bus.read_status(1)
+        await asyncio.sleep(0.08)
+        assert c.bus.late_replies == 1
+        assert c.rec.events("unexpected_reply")
+        c.emulator.faults.update({"delay_s": 0.0})
+        assert (await c.bus.read_status(1)).servo_id == 1
+
+
+async def test_silent_chain_times_out(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.02, retries=1) as c:
+        c.emulator.faults.update({"silent": True})
+        with pytest.raises(HerkulexTimeout):
+            await c.bus.read_status(3)
+        assert c.bus.timeouts == 2
+
+
+async def test_unplug_fails_pending_and_replug_reconnects(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=1.0) as c:
+        c.emulator.faults.update({"silent": True})
+        pending = asyncio.create_task(c.bus.read_status(1))
+        await asyncio.sleep(0.05)
+        c.port.unplug()
+        with pytest.raises(HerkulexNotConnected):
+            await pending
+        await asyncio.sleep(0.02)
+        with pytest.raises(HerkulexNotConnected):
+            await c.bus.read_status(1)
+        c.emulator.faults.update({"silent": False})
+        c.port.replug()
+        await asyncio.sleep(0.2)
+        await c.bus.wait_connected(2.0)
+        assert (await c.bus.read_status(1)).servo_id == 1
+        assert c.rec.events("disconnected") and c.rec.events("reconnected")
+
+
+async def test_emergency_torque_off_jumps_the_queue(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.2) as c:
+        await c.bus.torque(BROADCAST_ID, "on")
+        c.emulator.faults.update({"delay_s": 0.02})
+        reads = [asyncio.create_task(c.bus.read_position(1 + i % 3)) for i in range(8)]
+        await asyncio.sleep(0.005)  # the first read is on the wire
+        await c.bus.emergency_torque_off()
+        tx = [bytes.fromhex(f.data_hex) for f in c.rec.raw("tx")]
+        off = RegisterWriteFrame
+        first_off = tx.index(off)
+        reads_before = sum(1 for f in tx[:first_off] if f[4] == 0x04)
+        assert reads_before <= 1
+        await asyncio.gather(*reads)
+        for sid in JOINTS.values():
+            assert not (await c.bus.read_status(sid)).motor_on
+        assert c.rec.events("emergency_torque_off")
+
+
+RegisterWriteFrame = bytes.fromhex("FFFF0AFE03C23C340100")  # broadcast RAM 52 = 0x00
+
+
+def test_torque_off_frame_constant() -> None:
+    from drivers.herkulex.codec import RegisterWrite
+
+    assert RegisterWrite(BROADCAST_ID, Ram.TORQUE_CONTROL, b"\x00").to_bytes() == (
+        RegisterWriteFrame
+    )
+    assert math.isclose(DRS_0101.deg_per_count, 0.325)
