@@ -598,7 +598,13 @@ class PacketReader:
                 del buf[:1]
                 continue
             if len(buf) < size:
-                break
+                # a false header may claim a long packet and hide a complete one after it
+                later = self._complete_packet_after_start(buf)
+                if later < 0:
+                    break
+                skipped += buf[:later]
+                del buf[:later]
+                continue
             frame = bytes(buf[:size])
             del buf[:size]
             if skipped:
@@ -615,6 +621,21 @@ class PacketReader:
             out.append(Garbage(bytes(skipped)))
             self.garbage_bytes += len(skipped)
         return out
+
+    @staticmethod
+    def _complete_packet_after_start(buf: bytearray) -> int:
+        i = buf.find(HEADER, 1)
+        while i >= 0:
+            if len(buf) - i >= MIN_SIZE:
+                size = buf[i + 2]
+                if MIN_SIZE <= size <= len(buf) - i:
+                    try:
+                        Packet.from_bytes(bytes(buf[i : i + size]))
+                        return i
+                    except HerkulexCodecError:
+                        pass
+            i = buf.find(HEADER, i + 1)
+        return -1
 
     def flush(self) -> bytes:
         """Drop and return the partial packet held back (after a timeout)."""

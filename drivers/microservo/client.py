@@ -1,0 +1,399 @@
+"""The micro-servo chain (wrist roll, wrist pitch, linear guide) as the controllers see it.
+
+Same discipline as the HerkuleX client (and it reuses its :class:`ChainArbiter` and
+:class:`ChainLink`): one transaction at a time on the half-duplex line, a future
+registered before the bytes go out, matched by (address, sequence number) — so a
+late reply to an earlier attempt can never be taken for the current one — a
+timeout on every request, retries for idempotent requests only (PING, READ_STATE,
+TORQUE, CLEAR_FAULTS, STOP), no wait after broadcasts, torque-off ahead of the
+queue, pending requests failed at once on disconnect.
+
+Units at this API are SI: rad for the wrist joints, m for the linear guide (the
+wire carries µrad / µm). Published: ``microservo/raw`` (RawFrame, every frame and
+skipped byte), ``microservo/state`` (:class:`MicroServoState`), ``microservo/event``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
+from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.herkulex.client import ChainArbiter, ChainLink
+from drivers.microservo.codec import (
+    BROADCAST,
+    PROTOCOL_MAJOR,
+    BadCrc,
+    ClearFaults,
+    Frame,
+    FrameReader,
+    Garbage,
+    JointKind,
+    MicroServoCodecError,
+    Nak,
+    NakReason,
+    Ping,
+    PingReply,
+    ReadState,
+    Reply,
+    Request,
+    SetAddress,
+    SetGoal,
+    SetTorque,
+    StateReply,
+    Status,
+    StatusReply,
+    Stop,
+    SyncGoal,
+    TorqueMode,
+    decode,
+)
+
+Severity = Literal["debug", "info", "warning", "error"]
+
+
+class MicroServoError(DriverError):
+    """Root of the micro-servo client's errors."""
+
+
+class MicroServoTimeout(DeviceTimeout, MicroServoError):
+    pass
+
+
+class MicroServoNotConnected(NotConnected, MicroServoError):
+    pass
+
+
+class MicroServoReplyError(MicroServoError):
+    """A reply came back corrupted or malformed."""
+
+
+class MicroServoRefused(MicroServoError):
+    """The board answered NAK."""
+
+    def __init__(self, nak: Nak) -> None:
+        super().__init__(
+            f"servo {nak.addr} refused command 0x{nak.rejected:02x}: {nak.reason.name}"
+        )
+        self.nak = nak
+
+
+class MicroServoVersionError(MicroServoError):
+    """The board speaks another major protocol version."""
+
+
+@dataclass(frozen=True, slots=True)
+class MicroServoState:
+    """One board's state (topic ``microservo/state``); SI units."""
+
+    device: str
+    addr: int
+    joint: str | None
+    position: float
+    """rad, or m for the linear guide."""
+    velocity: float
+    current_a: float
+    status: int
+    t_mono_ns: int
+
+    @property
+    def flags(self) -> Status:
+        return Status(self.status)
+
+    @property
+    def moving(self) -> bool:
+        return bool(self.status & Status.MOVING)
+
+    @property
+    def in_position(self) -> bool:
+        return bool(self.status & Status.IN_POSITION)
+
+    @property
+    def torque_on(self) -> bool:
+        return bool(self.status & Status.TORQUE_ON)
+
+    @property
+    def overloaded(self) -> bool:
+        return bool(self.status & Status.OVERLOAD)
+
+
+TorqueArg = TorqueMode | Literal["on", "off", "free", "brake"]
+_TORQUE = {
+    "on": TorqueMode.ON,
+    "off": TorqueMode.FREE,
+    "free": TorqueMode.FREE,
+    "brake": TorqueMode.BRAKE,
+}
+_IDEMPOTENT = (Ping, ReadState, SetTorque, ClearFaults, Stop)
+
+
+def _micro(value_si: float) -> int:
+    return round(value_si * 1e6)
+
+
+class MicroServoBus:
+    """One micro-servo chain on one serial port."""
+
+    def __init__(
+        self,
+        url: str,
+        baud: int = 115200,
+        *,
+        publish: Publish = discard,
+        request_timeout_s: float = 0.05,
+        retries: int = 2,
+        joints: Mapping[str, int] | None = None,
+        reconnect_interval_s: float = 0.5,
+        device: str = "microservo",
+    ) -> None:
+        self.device = device
+        self.publish = publish
+        self.request_timeout_s = request_timeout_s
+        self.retries = retries
+        self.joints: dict[str, int] = dict(joints or {})
+        self._names = {a: n for n, a in self.joints.items()}
+        self.kinds: dict[int, JointKind] = {}
+        """Learnt from PING; until then a joint named ``linear_guide`` is taken as linear."""
+        self.link = ChainLink(
+            device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
+        )
+        self.reader = FrameReader()
+        self.arbiter = ChainArbiter()
+        self._seq = 0
+        self._pending: tuple[int, int, asyncio.Future[Frame]] | None = None
+        self.timeouts = 0
+        self.retries_done = 0
+        self.late_replies = 0
+        self.bad_frames = 0
+        self.bytes_in = 0
+
+    # ------------------------------------------------------------------ link
+    @property
+    def connected(self) -> bool:
+        return self.link.connected
+
+    async def run(self) -> None:
+        await self.link.run()
+
+    async def wait_connected(self, timeout_s: float) -> None:
+        await self.link.wait_connected(timeout_s)
+
+    def joint_addr(self, name: str) -> int:
+        try:
+            return self.joints[name]
+        except KeyError:
+            known = sorted(self.joints)
+            raise KeyError(f"{self.device}: no joint {name!r}; known {known}") from None
+
+    def kind(self, addr: int) -> JointKind:
+        if addr in self.kinds:
+            return self.kinds[addr]
+        return JointKind.LINEAR if self._names.get(addr) == "linear_guide" else JointKind.ROTARY
+
+    def _event(self, kind: str, detail: str, severity: Severity = "info") -> None:
+        self.publish(f"{self.device}/event", DeviceEvent(self.device, kind, detail, severity))
+
+    def _raw(self, direction: Literal["tx", "rx"], data: bytes, note: str = "") -> None:
+        self.publish(f"{self.device}/raw", RawFrame.of(self.device, direction, data, note))
+
+    def _on_state(self, up: bool) -> None:
+        if not up:
+            if self._pending is not None and not self._pending[2].done():
+                self._pending[2].set_exception(MicroServoNotConnected(f"{self.device}: port lost"))
+            leftover = self.reader.flush()
+            if leftover:
+                self._raw("rx", leftover, "partial frame at disconnect")
+
+    def _on_data(self, data: bytes) -> None:
+        self.bytes_in += len(data)
+        for item in self.reader.feed(data):
+            if isinstance(item, Garbage):
+                self._raw("rx", item.data, "garbage")
+                continue
+            if isinstance(item, BadCrc):
+                self.bad_frames += 1
+                self._raw("rx", item.data, "bad crc")
+                self._event("bad_crc", f"frame claiming address {item.claimed_addr}", "warning")
+                pend = self._pending
+                if pend is not None and pend[0] == item.claimed_addr and not pend[2].done():
+                    pend[2].set_exception(MicroServoReplyError(f"{self.device}: reply corrupted"))
+                continue
+            self._raw("rx", item.to_bytes())
+            pend = self._pending
+            if (
+                item.is_reply
+                and pend is not None
+                and (item.addr, item.seq) == pend[:2]
+                and not pend[2].done()
+            ):
+                pend[2].set_result(item)
+            else:
+                self.late_replies += 1
+                self._event("unexpected_reply", item.to_bytes().hex(), "warning")
+
+    # ----------------------------------------------------------- transactions
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFF
+        return self._seq
+
+    async def request(self, request: Request, *, priority: bool = False) -> Reply | None:
+        """Send a request; its decoded reply (``None`` for a broadcast)."""
+        attempts = 1 + (self.retries if isinstance(request, _IDEMPOTENT) else 0)
+        last: Exception | None = None
+        for attempt in range(attempts):
+            if attempt:
+                self.retries_done += 1
+                self._event("retry", f"{type(request).__name__} attempt {attempt + 1}: {last}")
+            try:
+                return await self._transact(request, priority)
+            except (MicroServoTimeout, MicroServoReplyError) as exc:
+                last = exc
+        assert last is not None
+        raise last
+
+    async def _transact(self, request: Request, priority: bool) -> Reply | None:
+        await self.arbiter.acquire(priority)
+        try:
+            if not self.link.connected:
+                raise MicroServoNotConnected(f"{self.device}: port {self.link.url} is not open")
+            seq = self._next_seq()
+            frame = request.to_frame()
+            frame = Frame(frame.addr, frame.ctrl, seq, frame.payload)
+            data = frame.to_bytes()
+            fut: asyncio.Future[Frame] | None = None
+            if frame.addr != BROADCAST:
+                fut = asyncio.get_running_loop().create_future()
+                self._pending = (frame.addr, seq, fut)
+            self._raw("tx", data)
+            try:
+                self.link.write(data)
+            except NotConnected as exc:
+                raise MicroServoNotConnected(str(exc)) from exc
+            if fut is None:
+                return None
+            try:
+                async with asyncio.timeout(self.request_timeout_s):
+                    reply_frame = await fut
+            except TimeoutError:
+                self.timeouts += 1
+                leftover = self.reader.flush()
+                if leftover:
+                    self._raw("rx", leftover, "partial frame at timeout")
+                raise MicroServoTimeout(
+                    f"{self.device}: servo {frame.addr} did not answer "
+                    f"{type(request).__name__} in {self.request_timeout_s * 1000:.0f} ms"
+                ) from None
+            try:
+                reply = decode(reply_frame)
+            except MicroServoCodecError as exc:
+                raise MicroServoReplyError(f"{self.device}: malformed reply: {exc}") from exc
+            if isinstance(reply, Nak):
+                self._event("nak", f"servo {reply.addr}: {reply.reason.name}", "warning")
+                raise MicroServoRefused(reply)
+            if reply.command != frame.command:
+                raise MicroServoReplyError(
+                    f"{self.device}: reply to 0x{reply.command:02x}, asked 0x{frame.command:02x}"
+                )
+            return reply  # type: ignore[return-value]
+        finally:
+            self._pending = None
+            self.arbiter.release()
+
+    # ---------------------------------------------------------------- commands
+    async def ping(self, addr: int) -> PingReply:
+        """Protocol version, joint kind, firmware and range; refuses another major version."""
+        reply = await self.request(Ping(addr))
+        assert isinstance(reply, PingReply)
+        if reply.protocol_major != PROTOCOL_MAJOR:
+            self._event("version_mismatch", f"servo {addr}: v{reply.protocol_major}", "error")
+            raise MicroServoVersionError(
+                f"{self.device}: servo {addr} speaks v{reply.protocol_major}."
+                f"{reply.protocol_minor}, this driver v{PROTOCOL_MAJOR}"
+            )
+        self.kinds[addr] = reply.kind
+        return reply
+
+    async def set_goal(self, addr: int, goal: float, playtime_s: float) -> int:
+        """One board's goal (rad or m) reached at the end of ``playtime_s``; its status."""
+        reply = await self.request(SetGoal(addr, _micro(goal), _playtime_ms(playtime_s)))
+        assert isinstance(reply, StatusReply)
+        return reply.status
+
+    async def sync_goals(self, goals: Mapping[int, float], playtime_s: float) -> None:
+        """Goals for several boards in one broadcast frame (no reply), one playtime."""
+        pairs = tuple((addr, _micro(q)) for addr, q in goals.items())
+        await self.request(SyncGoal(_playtime_ms(playtime_s), pairs))
+
+    async def move_joints(self, goals: Mapping[str, float], playtime_s: float) -> None:
+        """Joint names → rad / m, reached together at the end of ``playtime_s``."""
+        await self.sync_goals({self.joint_addr(n): q for n, q in goals.items()}, playtime_s)
+
+    async def read_state(self, addr: int) -> MicroServoState:
+        reply = await self.request(ReadState(addr))
+        assert isinstance(reply, StateReply)
+        state = MicroServoState(
+            self.device,
+            addr,
+            self._names.get(addr),
+            reply.position / 1e6,
+            reply.velocity / 1e6,
+            reply.current_ma / 1000,
+            reply.status,
+            time.monotonic_ns(),
+        )
+        self.publish(f"{self.device}/state", state)
+        return state
+
+    async def read_states(self, addrs: Iterable[int]) -> dict[int, MicroServoState]:
+        return {a: await self.read_state(a) for a in addrs}
+
+    async def read_joint_states(
+        self, names: Iterable[str] | None = None
+    ) -> dict[str, MicroServoState]:
+        out: dict[str, MicroServoState] = {}
+        for n in names if names is not None else list(self.joints):
+            out[n] = await self.read_state(self.joint_addr(n))
+        return out
+
+    async def torque(self, addrs: int | Iterable[int], mode: TorqueArg) -> None:
+        value = _TORQUE[mode] if isinstance(mode, str) else TorqueMode(mode)
+        for a in [addrs] if isinstance(addrs, int) else list(addrs):
+            await self.request(SetTorque(a, value))
+
+    async def clear_faults(self, addr: int) -> int:
+        reply = await self.request(ClearFaults(addr))
+        return reply.status if isinstance(reply, StatusReply) else 0
+
+    async def stop(self, addr: int) -> None:
+        await self.request(Stop(addr))
+
+    async def set_address(self, addr: int, new_addr: int) -> None:
+        """Re-address a board (stored in its flash); not retried."""
+        await self.request(SetAddress(addr, new_addr))
+
+    async def emergency_torque_off(self, repeats: int = 2) -> None:
+        """Broadcast torque free ahead of every queued request."""
+        self._event("emergency_torque_off", "broadcast TORQUE free", "warning")
+        for _ in range(repeats):
+            await self._transact(SetTorque(BROADCAST, TorqueMode.FREE), priority=True)
+
+
+def _playtime_ms(playtime_s: float) -> int:
+    return max(0, min(0xFFFF, round(playtime_s * 1000)))
+
+
+__all__ = [
+    "MicroServoBus",
+    "MicroServoError",
+    "MicroServoNotConnected",
+    "MicroServoRefused",
+    "MicroServoReplyError",
+    "MicroServoState",
+    "MicroServoTimeout",
+    "MicroServoVersionError",
+    "NakReason",
+]

@@ -1,0 +1,560 @@
+"""The pipebot micro-servo bus protocol v1.0 (spec: docs/protocols/microservo.md), pure.
+
+Frame: ``A5 5A addr ctrl seq len payload… crc_lo crc_hi``. ``ctrl`` bit 7 marks a
+reply, bits 0–6 the command; ``seq`` is the host's request number, echoed; ``len``
+≤ 48; the CRC is CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over
+``addr … payload``, sent low byte first. Integers are little-endian. Positions are
+µrad (rotary joints) or µm (the linear guide), speeds the same per second,
+playtimes ms, currents mA. Every reply payload starts with the 16-bit status.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+from drivers.common.errors import CodecError
+
+SOF = b"\xa5\x5a"
+OVERHEAD = 8
+MAX_PAYLOAD = 48
+MAX_FRAME = OVERHEAD + MAX_PAYLOAD
+BROADCAST = 0xFF
+FACTORY_ADDRESS = 0xF0
+MAX_ADDRESS = 0xEF
+REPLY = 0x80
+PROTOCOL_MAJOR = 1
+PROTOCOL_MINOR = 0
+MAX_SYNC_SERVOS = (MAX_PAYLOAD - 2) // 5
+
+
+class MicroServoCodecError(CodecError):
+    """A micro-servo frame could not be encoded or decoded."""
+
+
+class MicroServoCrcError(MicroServoCodecError):
+    """The frame was delimited correctly but its CRC does not match."""
+
+
+def _crc_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
+        table.append(crc & 0xFFFF)
+    return table
+
+
+_TABLE = _crc_table()
+
+
+def crc16(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE (check value 0x29B1 for b"123456789")."""
+    for b in data:
+        crc = ((crc << 8) & 0xFFFF) ^ _TABLE[((crc >> 8) ^ b) & 0xFF]
+    return crc
+
+
+class Cmd(IntEnum):
+    PING = 0x01
+    SET_GOAL = 0x02
+    SYNC_GOAL = 0x03
+    READ_STATE = 0x04
+    TORQUE = 0x05
+    CLEAR_FAULTS = 0x06
+    STOP = 0x07
+    SET_ADDRESS = 0x08
+    NAK = 0x7F
+    """Only as a reply: the request was refused."""
+
+
+class Status(IntFlag):
+    NONE = 0
+    MOVING = 0x0001
+    IN_POSITION = 0x0002
+    TORQUE_ON = 0x0004
+    BRAKE = 0x0008
+    OVERLOAD = 0x0010
+    LIMIT = 0x0020
+    RX_ERROR = 0x0040
+    SENSOR_FAULT = 0x0080
+    UNDERVOLTAGE = 0x0100
+    OVERTEMP = 0x0200
+    RESET = 0x0400
+
+
+LATCHED = (
+    Status.OVERLOAD
+    | Status.LIMIT
+    | Status.RX_ERROR
+    | Status.SENSOR_FAULT
+    | Status.UNDERVOLTAGE
+    | Status.OVERTEMP
+    | Status.RESET
+)
+"""Flags that stay set until CLEAR_FAULTS."""
+TORQUE_FAULTS = Status.OVERLOAD | Status.SENSOR_FAULT | Status.OVERTEMP
+"""Latched faults that release the torque and refuse TORQUE on until cleared."""
+
+
+class TorqueMode(IntEnum):
+    FREE = 0
+    ON = 1
+    BRAKE = 2
+
+
+class JointKind(IntEnum):
+    ROTARY = 0
+    """Positions in µrad."""
+    LINEAR = 1
+    """Positions in µm."""
+
+
+class NakReason(IntEnum):
+    BAD_LENGTH = 1
+    UNKNOWN_COMMAND = 2
+    TORQUE_OFF = 3
+    FAULT_LATCHED = 4
+    BAD_VALUE = 5
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One delimited, CRC-checked frame; the payload is not interpreted here."""
+
+    addr: int
+    ctrl: int
+    seq: int
+    payload: bytes = b""
+
+    def __post_init__(self) -> None:
+        for name, v in (("addr", self.addr), ("ctrl", self.ctrl), ("seq", self.seq)):
+            if not 0 <= v <= 0xFF:
+                raise MicroServoCodecError(f"{name} {v} does not fit a byte")
+        if len(self.payload) > MAX_PAYLOAD:
+            raise MicroServoCodecError(f"payload of {len(self.payload)} bytes > {MAX_PAYLOAD}")
+
+    @property
+    def is_reply(self) -> bool:
+        return bool(self.ctrl & REPLY)
+
+    @property
+    def command(self) -> int:
+        return self.ctrl & 0x7F
+
+    def to_bytes(self) -> bytes:
+        body = bytes((self.addr, self.ctrl, self.seq, len(self.payload))) + self.payload
+        return SOF + body + crc16(body).to_bytes(2, "little")
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Frame:
+        if len(data) < OVERHEAD or data[:2] != SOF:
+            raise MicroServoCodecError("not a frame (short or no A5 5A)", data)
+        n = data[5]
+        if n > MAX_PAYLOAD or len(data) != OVERHEAD + n:
+            raise MicroServoCodecError(f"length byte {n} but {len(data)} bytes", data)
+        body = bytes(data[2 : 6 + n])
+        if int.from_bytes(data[6 + n :], "little") != crc16(body):
+            raise MicroServoCrcError("CRC mismatch", bytes(data))
+        return cls(body[0], body[1], body[2], body[4:])
+
+
+# ----------------------------------------------------------------- typed messages
+def _pack(fmt: str, *values: int) -> bytes:
+    try:
+        return struct.pack("<" + fmt, *values)
+    except struct.error as exc:
+        raise MicroServoCodecError(f"value out of range: {exc}") from exc
+
+
+def _addr(addr: int, broadcast_ok: bool = False) -> None:
+    if not (
+        1 <= addr <= MAX_ADDRESS or addr == FACTORY_ADDRESS or (broadcast_ok and addr == BROADCAST)
+    ):
+        raise MicroServoCodecError(f"address 0x{addr:02x} not a servo address")
+
+
+@dataclass(frozen=True, slots=True)
+class Ping:
+    addr: int
+    seq: int = 0
+    command = Cmd.PING
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr)
+        return Frame(self.addr, self.command, self.seq)
+
+
+@dataclass(frozen=True, slots=True)
+class SetGoal:
+    addr: int
+    goal: int
+    """µrad or µm."""
+    playtime_ms: int
+    seq: int = 0
+    command = Cmd.SET_GOAL
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr)
+        return Frame(self.addr, self.command, self.seq, _pack("iH", self.goal, self.playtime_ms))
+
+
+@dataclass(frozen=True, slots=True)
+class SyncGoal:
+    """Broadcast: one playtime, a goal per servo; nobody answers."""
+
+    playtime_ms: int
+    goals: tuple[tuple[int, int], ...]
+    """(address, goal) pairs."""
+    seq: int = 0
+    command = Cmd.SYNC_GOAL
+
+    def to_frame(self) -> Frame:
+        if not 1 <= len(self.goals) <= MAX_SYNC_SERVOS:
+            raise MicroServoCodecError(f"SYNC_GOAL carries 1–{MAX_SYNC_SERVOS} goals")
+        body = bytearray(_pack("H", self.playtime_ms))
+        for addr, goal in self.goals:
+            _addr(addr)
+            body += _pack("Bi", addr, goal)
+        return Frame(BROADCAST, self.command, self.seq, bytes(body))
+
+
+@dataclass(frozen=True, slots=True)
+class ReadState:
+    addr: int
+    seq: int = 0
+    command = Cmd.READ_STATE
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr)
+        return Frame(self.addr, self.command, self.seq)
+
+
+@dataclass(frozen=True, slots=True)
+class SetTorque:
+    addr: int
+    mode: TorqueMode
+    seq: int = 0
+    command = Cmd.TORQUE
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr, broadcast_ok=True)
+        return Frame(self.addr, self.command, self.seq, _pack("B", self.mode))
+
+
+@dataclass(frozen=True, slots=True)
+class ClearFaults:
+    addr: int
+    seq: int = 0
+    command = Cmd.CLEAR_FAULTS
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr, broadcast_ok=True)
+        return Frame(self.addr, self.command, self.seq)
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    addr: int
+    seq: int = 0
+    command = Cmd.STOP
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr, broadcast_ok=True)
+        return Frame(self.addr, self.command, self.seq)
+
+
+@dataclass(frozen=True, slots=True)
+class SetAddress:
+    addr: int
+    new_addr: int
+    seq: int = 0
+    command = Cmd.SET_ADDRESS
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr)
+        _addr(self.new_addr)
+        return Frame(self.addr, self.command, self.seq, _pack("B", self.new_addr))
+
+
+# replies ---------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class StatusReply:
+    """Reply to SET_GOAL, TORQUE, CLEAR_FAULTS, STOP, SET_ADDRESS: just the status."""
+
+    addr: int
+    request: Cmd
+    status: int
+    seq: int = 0
+
+    @property
+    def command(self) -> Cmd:
+        return self.request
+
+    def to_frame(self) -> Frame:
+        return Frame(self.addr, REPLY | self.request, self.seq, _pack("H", self.status))
+
+
+@dataclass(frozen=True, slots=True)
+class PingReply:
+    addr: int
+    status: int
+    protocol_major: int
+    protocol_minor: int
+    kind: JointKind
+    firmware: int
+    range_min: int
+    range_max: int
+    seq: int = 0
+    command = Cmd.PING
+
+    def to_frame(self) -> Frame:
+        payload = _pack(
+            "HBBBHii",
+            self.status,
+            self.protocol_major,
+            self.protocol_minor,
+            self.kind,
+            self.firmware,
+            self.range_min,
+            self.range_max,
+        )
+        return Frame(self.addr, REPLY | Cmd.PING, self.seq, payload)
+
+
+@dataclass(frozen=True, slots=True)
+class StateReply:
+    addr: int
+    status: int
+    position: int
+    velocity: int
+    current_ma: int
+    seq: int = 0
+    command = Cmd.READ_STATE
+
+    def to_frame(self) -> Frame:
+        payload = _pack("Hiih", self.status, self.position, self.velocity, self.current_ma)
+        return Frame(self.addr, REPLY | Cmd.READ_STATE, self.seq, payload)
+
+
+@dataclass(frozen=True, slots=True)
+class Nak:
+    addr: int
+    status: int
+    rejected: int
+    reason: NakReason
+    seq: int = 0
+    command = Cmd.NAK
+
+    def to_frame(self) -> Frame:
+        payload = _pack("HBB", self.status, self.rejected, self.reason)
+        return Frame(self.addr, REPLY | Cmd.NAK, self.seq, payload)
+
+
+Request = Ping | SetGoal | SyncGoal | ReadState | SetTorque | ClearFaults | Stop | SetAddress
+Reply = StatusReply | PingReply | StateReply | Nak
+Message = Request | Reply
+
+
+def to_bytes(message: Message) -> bytes:
+    return message.to_frame().to_bytes()
+
+
+class UnknownCommand(MicroServoCodecError):
+    """The command code is not defined in this protocol version."""
+
+
+class BadLength(MicroServoCodecError):
+    """The payload length does not fit the command."""
+
+
+_STATUS_ONLY = (Cmd.SET_GOAL, Cmd.TORQUE, Cmd.CLEAR_FAULTS, Cmd.STOP, Cmd.SET_ADDRESS)
+
+
+def decode(frame: Frame) -> Message:
+    """A frame as its typed message. Replies may carry extra trailing bytes (a newer
+    minor version); they are ignored. Requests must have their exact length."""
+    p, a, s, cmd = frame.payload, frame.addr, frame.seq, frame.command
+    raw = frame.to_bytes
+
+    def need(n: int, exact: bool) -> None:
+        if len(p) < n or (exact and len(p) != n):
+            raise BadLength(f"command 0x{cmd:02x} wants {n} payload bytes, got {len(p)}", raw())
+
+    try:
+        c = Cmd(cmd)
+    except ValueError:
+        raise UnknownCommand(f"unknown command 0x{cmd:02x}", raw()) from None
+    if not frame.is_reply:
+        if c == Cmd.PING:
+            need(0, True)
+            return Ping(a, s)
+        if c == Cmd.SET_GOAL:
+            need(6, True)
+            goal, playtime = struct.unpack("<iH", p)
+            return SetGoal(a, goal, playtime, s)
+        if c == Cmd.SYNC_GOAL:
+            if len(p) < 7 or (len(p) - 2) % 5:
+                raise BadLength("SYNC_GOAL: playtime + 5 bytes per servo", raw())
+            (playtime,) = struct.unpack_from("<H", p)
+            goals = tuple(struct.unpack_from("<Bi", p, i) for i in range(2, len(p), 5))
+            return SyncGoal(playtime, goals, s)
+        if c == Cmd.READ_STATE:
+            need(0, True)
+            return ReadState(a, s)
+        if c == Cmd.TORQUE:
+            need(1, True)
+            try:
+                return SetTorque(a, TorqueMode(p[0]), s)
+            except ValueError:
+                raise MicroServoCodecError(f"torque mode {p[0]}", raw()) from None
+        if c == Cmd.CLEAR_FAULTS:
+            need(0, True)
+            return ClearFaults(a, s)
+        if c == Cmd.STOP:
+            need(0, True)
+            return Stop(a, s)
+        if c == Cmd.SET_ADDRESS:
+            need(1, True)
+            return SetAddress(a, p[0], s)
+        raise UnknownCommand("NAK is not a request", raw())
+    if c in _STATUS_ONLY:
+        need(2, False)
+        return StatusReply(a, c, struct.unpack_from("<H", p)[0], s)
+    if c == Cmd.PING:
+        need(15, False)
+        st, major, minor, kind, fw, lo, hi = struct.unpack_from("<HBBBHii", p)
+        try:
+            return PingReply(a, st, major, minor, JointKind(kind), fw, lo, hi, s)
+        except ValueError:
+            raise MicroServoCodecError(f"joint kind {kind}", raw()) from None
+    if c == Cmd.READ_STATE:
+        need(12, False)
+        st, pos, vel, cur = struct.unpack_from("<Hiih", p)
+        return StateReply(a, st, pos, vel, cur, s)
+    if c == Cmd.NAK:
+        need(4, False)
+        st, rejected, reason = struct.unpack_from("<HBB", p)
+        try:
+            return Nak(a, st, rejected, NakReason(reason), s)
+        except ValueError:
+            raise MicroServoCodecError(f"NAK reason {reason}", raw()) from None
+    raise UnknownCommand(f"no reply defined for 0x{cmd:02x}", raw())
+
+
+def decode_bytes(data: bytes) -> Message:
+    return decode(Frame.from_bytes(data))
+
+
+# ------------------------------------------------------------------- reassembly
+@dataclass(frozen=True, slots=True)
+class Garbage:
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class BadCrc:
+    """A supposed frame failed its CRC: ``data`` are the two SOF bytes consumed."""
+
+    data: bytes
+    claimed_addr: int
+
+
+Item = Frame | Garbage | BadCrc
+
+
+class FrameReader:
+    """Reassembly: ``feed(bytes) -> [Frame | Garbage | BadCrc]``, hunting for A5 5A.
+
+    A bad CRC skips only the two start bytes of the supposed frame (a real frame
+    may start inside it) and is reported once as :class:`BadCrc`; the bytes after
+    that are hunted through again and end up in a frame or in :class:`Garbage`.
+    While a supposed frame is incomplete, a complete CRC-valid frame already
+    buffered after it wins (the start was false); otherwise the reader waits, and
+    the client's timeout :meth:`flush` es it.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.garbage_bytes = 0
+        self.bad_crcs = 0
+        self.frames = 0
+
+    def __len__(self) -> int:
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Item]:
+        self._buf += data
+        buf = self._buf
+        out: list[Item] = []
+        skipped = bytearray()
+
+        def flush_skipped() -> None:
+            nonlocal skipped
+            if skipped:
+                out.append(Garbage(bytes(skipped)))
+                self.garbage_bytes += len(skipped)
+                skipped = bytearray()
+
+        while True:
+            start = buf.find(SOF)
+            if start < 0:
+                keep = 1 if buf.endswith(SOF[:1]) else 0
+                skipped += buf[: len(buf) - keep]
+                del buf[: len(buf) - keep]
+                break
+            skipped += buf[:start]
+            del buf[:start]
+            if len(buf) < 6:
+                break
+            n = buf[5]
+            if n > MAX_PAYLOAD:
+                skipped += buf[:1]
+                del buf[:1]
+                continue
+            if len(buf) < OVERHEAD + n:
+                # A false start (A5 5A in garbage) may claim a long frame and hide a
+                # real one that is already complete further on: take that one.
+                later = self._complete_frame_after_start(buf)
+                if later < 0:
+                    break
+                skipped += buf[:later]
+                del buf[:later]
+                continue
+            candidate = bytes(buf[: OVERHEAD + n])
+            try:
+                frame = Frame.from_bytes(candidate)
+            except MicroServoCodecError:
+                flush_skipped()
+                out.append(BadCrc(candidate[:2], candidate[2]))
+                self.bad_crcs += 1
+                # report the two SOF bytes as the bad frame's start; rescan the rest
+                del buf[:2]
+                continue
+            flush_skipped()
+            del buf[: OVERHEAD + n]
+            out.append(frame)
+            self.frames += 1
+        flush_skipped()
+        return out
+
+    @staticmethod
+    def _complete_frame_after_start(buf: bytearray) -> int:
+        i = buf.find(SOF, 1)
+        while i >= 0:
+            if len(buf) - i >= OVERHEAD and buf[i + 5] <= MAX_PAYLOAD:
+                end = i + OVERHEAD + buf[i + 5]
+                if end <= len(buf):
+                    body = bytes(buf[i + 2 : end - 2])
+                    if int.from_bytes(buf[end - 2 : end], "little") == crc16(body):
+                        return i
+            i = buf.find(SOF, i + 1)
+        return -1
+
+    def flush(self) -> bytes:
+        data = bytes(self._buf)
+        self._buf.clear()
+        self.garbage_bytes += len(data)
+        return data
