@@ -109,6 +109,21 @@ async def chain(
         port.close()
 
 
+def trapezoid_fraction(t: float, playtime_s: float, accel_ratio: float = 0.25) -> float:
+    """Fraction of the way covered at t by a symmetric trapezoidal velocity profile."""
+    ta = accel_ratio * playtime_s
+    vp = 1.0 / (playtime_s - ta)
+    if t <= 0:
+        return 0.0
+    if t < ta:
+        return 0.5 * vp / ta * t * t
+    if t < playtime_s - ta:
+        return 0.5 * vp * ta + vp * (t - ta)
+    if t < playtime_s:
+        return 1.0 - 0.5 * vp / ta * (playtime_s - t) ** 2
+    return 1.0
+
+
 async def test_s_jog_reaches_goals_at_end_of_playtime(
     hil_dir: Path, paper_scenario: Scenario
 ) -> None:
@@ -122,10 +137,15 @@ async def test_s_jog_reaches_goals_at_end_of_playtime(
         t0 = loop.time()
         await bus.s_jog(goals, playtime_ticks=40)  # 448 ms
         await asyncio.sleep(0.448 / 2 - (loop.time() - t0))
+        t_before = loop.time() - t0
         mid = await bus.read_position(3)
+        t_after = loop.time() - t0
         status = await bus.read_status(3)
         assert status.moving and status.motor_on and not status.in_position
-        assert 512 + 0.25 * 188 < mid < 512 + 0.75 * 188  # trapezoid: halfway at T/2
+        # on the trapezoid (25 % accelerating), lagging by τ·v at most
+        frac = (mid - 512) / 188
+        assert trapezoid_fraction(t_before, 0.448) - 0.08 <= frac
+        assert frac <= trapezoid_fraction(t_after, 0.448) + 0.02
         speed = await bus.read_speed(3)
         assert speed > 0.5  # rad/s, toward the goal
         await asyncio.sleep(0.448 + 0.05 - (loop.time() - t0))
@@ -226,12 +246,27 @@ async def test_corrupt_reply_is_retried_and_recorded(
     hil_dir: Path, paper_scenario: Scenario
 ) -> None:
     async with chain(hil_dir, paper_scenario) as c:
-        c.emulator.faults.update({"corrupt_next": 1})
+        c.emulator.faults.update({"corrupt_checksum_next": 1})
         assert await c.bus.read_position(1) == 512
         assert c.bus.retries_done == 1
-        notes = [f.note for f in c.rec.raw("rx")]
-        assert any(n in ("bad checksum", "garbage", "partial packet at timeout") for n in notes)
-        assert c.rec.events("retry")
+        assert [f.note for f in c.rec.raw("rx")].count("bad checksum") == 1
+        assert c.rec.events("retry") and c.rec.events("bad_checksum")
+
+
+async def test_random_corruption_gives_value_or_typed_error(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=1) as c:
+        c.emulator.faults.update({"corrupt_prob": 0.5})
+        outcomes = {"ok": 0, "error": 0}
+        for _ in range(20):
+            try:
+                await c.bus.read_status(2)
+                outcomes["ok"] += 1
+            except HerkulexError:
+                outcomes["error"] += 1
+        assert outcomes["ok"] + outcomes["error"] == 20
+        assert c.bus.retries_done > 0
 
 
 async def test_garbage_and_split_replies(hil_dir: Path, paper_scenario: Scenario) -> None:

@@ -24,6 +24,7 @@ from drivers.herkulex.codec import (
     IJog,
     IJogEntry,
     JogFlag,
+    Message,
     Packet,
     PacketReader,
     Ram,
@@ -84,9 +85,9 @@ def test_golden_i_jog_512_green_672ms() -> None:
         ("FF FF 0D FD 44 B2 4C 3A 02 1F 62 00 42", ReadAck(0xFD, 58, b"\x1f\x62", 0, 0x42)),
     ],
 )
-def test_captured_frames(frame: str, message: object) -> None:
+def test_captured_frames(frame: str, message: Message) -> None:
     assert decode_bytes(h(frame)) == message
-    assert message.to_bytes() == h(frame)  # type: ignore[attr-defined]
+    assert message.to_bytes() == h(frame)
 
 
 def test_captured_position_answer_is_10_degrees() -> None:
@@ -196,6 +197,13 @@ def test_encoder_rejects_out_of_range() -> None:
         IJog(()).to_bytes()
     with pytest.raises(HerkulexCodecError):
         speed_jog(2000)
+
+
+def test_bit0_flips_pass_the_checksum() -> None:
+    """A protocol weakness, kept visible: cs1 = XOR & 0xFE ignores bit 0 of every byte."""
+    frame = bytearray(ReadAck(1, 58, b"\x00\x02", 0, 0x42).to_bytes())
+    frame[10] ^= 0x01
+    assert decode_bytes(bytes(frame)) == ReadAck(1, 58, b"\x00\x03", 0, 0x42)
 
 
 def test_bad_checksum_is_its_own_error() -> None:

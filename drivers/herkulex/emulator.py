@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from drivers.common.emulator import ByteEmulator
+from drivers.common.emulator import ByteEmulator, FaultSwitches
 from drivers.herkulex.codec import (
     BROADCAST_ID,
     DRS_0101,
@@ -354,10 +354,25 @@ class ServoSim:
             self._put16(Ram.ABSOLUTE_GOAL_POSITION, round(self.goal))
 
 
+@dataclass
+class HerkulexFaults(FaultSwitches):
+    """The common switches plus one the HerkuleX checksum needs.
+
+    ``corrupt_next`` flips a random bit of a random byte; a flip of bit 0 of any
+    byte after the header is *not* detectable (cs1 drops bit 0 of the XOR), so
+    that switch sometimes hands the client a wrong value, as a noisy line would.
+    ``corrupt_checksum_next`` flips one of bits 1–7 of the last byte, which cs1 does
+    cover: the packet arrives framed, with a checksum mismatch, every time.
+    """
+
+    corrupt_checksum_next: int = 0
+
+
 class HerkulexEmulator(ByteEmulator):
     """The servos of one chain behind one port; answers as the real chain does."""
 
     name = "herkulex"
+    faults: HerkulexFaults
 
     def __init__(
         self,
@@ -366,6 +381,7 @@ class HerkulexEmulator(ByteEmulator):
         rng: random.Random | None = None,
     ) -> None:
         super().__init__(rng)
+        self.faults = HerkulexFaults()
         self.servos = {s.pid: s for s in servos}
         self.world = world
         self._local: dict[str, _FreeJoint] = {}
@@ -393,6 +409,14 @@ class HerkulexEmulator(ByteEmulator):
             elif isinstance(item, BadChecksum):
                 for s in self._targets(item.pid):
                     s.raise_error(StatusError.INVALID_PACKET, StatusDetail.CHECKSUM_ERROR)
+
+    def send(self, frame: bytes) -> None:
+        if self.faults.corrupt_checksum_next > 0 and len(frame) > 7:
+            self.faults.corrupt_checksum_next -= 1
+            data = bytearray(frame)
+            data[-1] ^= 1 << self.rng.randrange(1, 8)
+            frame = bytes(data)
+        super().send(frame)
 
     def _targets(self, pid: int) -> list[ServoSim]:
         if pid == BROADCAST_ID:

@@ -1,0 +1,323 @@
+"""Micro-servo client against the board emulator over a real pty, in the shared World."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+import drivers.microservo.emulator as emulator_module
+from drivers.common.sink import DeviceEvent, RawFrame
+from drivers.microservo.client import (
+    MicroServoBus,
+    MicroServoNotConnected,
+    MicroServoRefused,
+    MicroServoTimeout,
+    MicroServoVersionError,
+)
+from drivers.microservo.codec import (
+    BROADCAST,
+    Frame,
+    JointKind,
+    Nak,
+    NakReason,
+    Status,
+    decode,
+)
+from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim
+from pipebotd.config.scenario import Scenario
+from pipebotd.hil.pty import PtyPort
+from pipebotd.hil.world import World
+
+JOINTS = {"wrist_roll": 1, "wrist_pitch": 2, "linear_guide": 3}
+
+
+@dataclass
+class Recorder:
+    messages: list[tuple[str, object]] = field(default_factory=list)
+
+    def __call__(self, topic: str, message: object) -> None:
+        self.messages.append((topic, message))
+
+    def raw(self, direction: str) -> list[RawFrame]:
+        return [m for _, m in self.messages if isinstance(m, RawFrame) and m.direction == direction]
+
+    def events(self, kind: str) -> list[DeviceEvent]:
+        return [m for _, m in self.messages if isinstance(m, DeviceEvent) and m.kind == kind]
+
+
+async def physics(world: World, period_s: float = 0.005) -> None:
+    loop = asyncio.get_running_loop()
+    last = loop.time()
+    while True:
+        await asyncio.sleep(period_s)
+        now = loop.time()
+        world.step(now - last)
+        last = now
+
+
+@dataclass
+class Chain:
+    world: World
+    emulator: MicroServoEmulator
+    port: PtyPort
+    bus: MicroServoBus
+    rec: Recorder
+
+
+@contextlib.asynccontextmanager
+async def chain(
+    directory: Path, scenario: Scenario, timeout_s: float = 0.05, retries: int = 2
+) -> AsyncIterator[Chain]:
+    world = World(scenario)
+    emu = MicroServoEmulator(
+        [
+            MicroServoSim(1, "wrist_roll"),
+            MicroServoSim(2, "wrist_pitch"),
+            MicroServoSim.linear_guide(3),
+        ],
+        world,
+    )
+    world.add(emu)
+    port = PtyPort("microservo", emu, directory, 115200)
+    port.open()
+    rec = Recorder()
+    bus = MicroServoBus(
+        port.path,
+        115200,
+        publish=rec,
+        request_timeout_s=timeout_s,
+        retries=retries,
+        joints=JOINTS,
+        reconnect_interval_s=0.05,
+    )
+    tasks = [asyncio.create_task(bus.run()), asyncio.create_task(physics(world))]
+    try:
+        await bus.wait_connected(2.0)
+        yield Chain(world, emu, port, bus, rec)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        emu.cancel_pending()
+        port.close()
+
+
+async def test_ping_reports_version_kind_and_range(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        p1 = await c.bus.ping(1)
+        p3 = await c.bus.ping(3)
+        assert (p1.protocol_major, p1.protocol_minor) == (1, 0)
+        assert p1.kind == JointKind.ROTARY and p3.kind == JointKind.LINEAR
+        assert p3.range_min == -300_000 and p3.range_max == 300_000
+        assert p1.status & Status.RESET
+        assert c.bus.kinds[3] == JointKind.LINEAR
+
+
+async def test_version_mismatch_is_refused(
+    hil_dir: Path, paper_scenario: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(emulator_module, "PROTOCOL_MAJOR", 2)
+    async with chain(hil_dir, paper_scenario) as c:
+        with pytest.raises(MicroServoVersionError):
+            await c.bus.ping(1)
+        assert c.rec.events("version_mismatch")
+
+
+def trapezoid_fraction(t: float, playtime_s: float, accel_ratio: float = 0.25) -> float:
+    """Fraction of the way covered at t by a symmetric trapezoidal velocity profile."""
+    ta = accel_ratio * playtime_s
+    vp = 1.0 / (playtime_s - ta)
+    if t <= 0:
+        return 0.0
+    if t < ta:
+        return 0.5 * vp / ta * t * t
+    if t < playtime_s - ta:
+        return 0.5 * vp * ta + vp * (t - ta)
+    if t < playtime_s:
+        return 1.0 - 0.5 * vp / ta * (playtime_s - t) ** 2
+    return 1.0
+
+
+async def test_sync_goals_reach_goals_at_end_of_playtime(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bus = c.bus
+        await bus.torque(JOINTS.values(), "on")
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        await bus.move_joints(
+            {"wrist_roll": 0.6, "wrist_pitch": -0.4, "linear_guide": 0.06}, playtime_s=0.4
+        )
+        await asyncio.sleep(0.2 - (loop.time() - t0))
+        t_before = loop.time() - t0
+        mid = await bus.read_state(3)
+        t_after = loop.time() - t0
+        assert mid.moving and not mid.in_position
+        frac = mid.position / 0.06
+        assert trapezoid_fraction(t_before, 0.4) - 0.1 <= frac
+        assert frac <= trapezoid_fraction(t_after, 0.4) + 0.02
+        assert mid.velocity > 0.1  # m/s
+        await asyncio.sleep(0.45 - (loop.time() - t0))
+        states = await bus.read_joint_states()
+        assert states["wrist_roll"].position == pytest.approx(0.6, abs=0.01)
+        assert states["wrist_pitch"].position == pytest.approx(-0.4, abs=0.01)
+        assert states["linear_guide"].position == pytest.approx(0.06, abs=0.001)
+        assert all(s.in_position and s.torque_on for s in states.values())
+        assert c.world.joint("linear_guide").position == pytest.approx(0.06, abs=0.001)
+        assert c.world.joint("wrist_roll").position == pytest.approx(0.6, abs=0.01)
+        # one board alone, its reply carries the status
+        status = await bus.set_goal(1, 0.0, 0.2)
+        assert status & Status.TORQUE_ON
+        assert [t for t, _ in c.rec.messages].count("microservo/state") == 4
+
+
+async def test_goal_out_of_range_is_clamped_and_flagged(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        c.emulator.servos[3].max_speed = 2.0  # m/s: a short test
+        await c.bus.torque(3, "on")
+        await c.bus.set_goal(3, 0.9, 0.0)
+        await asyncio.sleep(0.3)
+        s = await c.bus.read_state(3)
+        assert s.position == pytest.approx(0.3, abs=0.001)
+        assert s.flags & Status.LIMIT
+
+
+async def test_goal_while_torque_off_is_refused(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        with pytest.raises(MicroServoRefused) as info:
+            await c.bus.set_goal(2, 0.3, 0.5)
+        assert info.value.nak.reason == NakReason.TORQUE_OFF
+        assert c.emulator.requests_seen == 1  # a NAK is not retried
+
+
+async def test_blocked_joint_overloads_and_releases_torque(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bus = c.bus
+        for sim in c.emulator.servos.values():
+            sim.overload_time_s = 0.15
+        await bus.torque(JOINTS.values(), "on")
+        pitch = c.world.joint("wrist_pitch")
+        pitch.blocked, pitch.blocked_at = True, pitch.position
+        await bus.move_joints({"wrist_pitch": 1.0, "wrist_roll": 0.2}, 0.1)
+        await asyncio.sleep(0.08)
+        assert abs((await bus.read_state(2)).current_a) >= 1.2
+        await asyncio.sleep(0.3)
+        s = await bus.read_state(2)
+        assert s.overloaded and not s.torque_on and s.current_a == 0
+        assert s.position == pytest.approx(0.0, abs=1e-6)
+        assert not (await bus.read_state(1)).overloaded
+        with pytest.raises(MicroServoRefused) as info:
+            await bus.torque(2, "on")
+        assert info.value.nak.reason == NakReason.FAULT_LATCHED
+        pitch.blocked, pitch.blocked_at = False, None
+        assert not (await bus.clear_faults(2)) & Status.OVERLOAD
+        await bus.torque(2, "on")
+        assert (await bus.read_state(2)).torque_on
+
+
+async def test_crc_error_and_unknown_command(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bad = bytearray(Frame(2, 0x04, 77).to_bytes())
+        bad[-1] ^= 0x01
+        c.bus.link.write(bytes(bad))
+        await asyncio.sleep(0.02)
+        for addr in JOINTS.values():  # every board heard it
+            assert (await c.bus.read_state(addr)).flags & Status.RX_ERROR
+        await c.bus.clear_faults(1)
+        assert not (await c.bus.read_state(1)).flags & Status.RX_ERROR
+        c.bus.link.write(Frame(1, 0x33, 78).to_bytes())
+        await asyncio.sleep(0.03)
+        rx = [Frame.from_bytes(bytes.fromhex(f.data_hex)) for f in c.rec.raw("rx") if not f.note]
+        naks = [decode(f) for f in rx if f.seq == 78]
+        assert len(naks) == 1 and isinstance(naks[0], Nak)
+        assert naks[0].reason == NakReason.UNKNOWN_COMMAND
+        assert c.bus.late_replies == 1  # nobody asked: logged, not crashed on
+
+
+async def test_corrupt_reply_retried_garbage_and_split(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.2) as c:
+        c.emulator.faults.update({"corrupt_next": 1})
+        assert (await c.bus.read_state(1)).addr == 1
+        assert c.bus.retries_done == 1
+        c.emulator.faults.update({"garbage_next": 4})
+        for _ in range(4):
+            assert (await c.bus.read_state(2)).addr == 2
+        c.emulator.faults.update({"split": True})
+        for addr in JOINTS.values():
+            assert (await c.bus.ping(addr)).addr == addr
+        rx_bytes = sum(len(f.data_hex) // 2 for f in c.rec.raw("rx"))
+        assert rx_bytes == c.bus.bytes_in - len(c.bus.reader)
+        tx_bytes = sum(len(f.data_hex) // 2 for f in c.rec.raw("tx"))
+        assert tx_bytes == c.emulator.bytes_in
+
+
+async def test_dropped_and_late_replies(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=2) as c:
+        c.emulator.faults.update({"drop_reply_prob": 1.0})
+        with pytest.raises(MicroServoTimeout):
+            await c.bus.read_state(1)
+        assert c.emulator.requests_seen == 3
+        # a late reply to attempt 1 arrives during attempt 2: its seq tells them apart
+        c.emulator.faults.update({"drop_reply_prob": 0.0, "delay_s": 0.04})
+        with pytest.raises(MicroServoTimeout):
+            await c.bus.read_state(1)
+        await asyncio.sleep(0.05)
+        assert c.bus.late_replies >= 2
+        c.emulator.faults.update({"delay_s": 0.0})
+        assert (await c.bus.read_state(1)).addr == 1
+
+
+async def test_unplug_and_replug(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=1.0) as c:
+        c.emulator.faults.update({"silent": True})
+        pending = asyncio.create_task(c.bus.read_state(1))
+        await asyncio.sleep(0.05)
+        c.port.unplug()
+        with pytest.raises(MicroServoNotConnected):
+            await pending
+        await asyncio.sleep(0.02)
+        with pytest.raises(MicroServoNotConnected):
+            await c.bus.ping(1)
+        c.emulator.faults.update({"silent": False})
+        c.port.replug()
+        await asyncio.sleep(0.2)
+        await c.bus.wait_connected(2.0)
+        assert (await c.bus.ping(1)).addr == 1
+        assert c.rec.events("disconnected") and c.rec.events("reconnected")
+
+
+async def test_emergency_torque_off(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.2) as c:
+        await c.bus.torque(JOINTS.values(), "on")
+        c.emulator.faults.update({"delay_s": 0.02})
+        reads = [asyncio.create_task(c.bus.read_state(1 + i % 3)) for i in range(6)]
+        await asyncio.sleep(0.005)
+        await c.bus.emergency_torque_off()
+        tx = [Frame.from_bytes(bytes.fromhex(f.data_hex)) for f in c.rec.raw("tx")]
+        first_off = next(i for i, f in enumerate(tx) if f.addr == BROADCAST)
+        assert sum(1 for f in tx[:first_off] if f.command == 0x04) <= 1
+        await asyncio.gather(*reads)
+        for addr in JOINTS.values():
+            assert not (await c.bus.read_state(addr)).torque_on
+
+
+async def test_set_address(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        await c.bus.set_address(2, 7)
+        assert (await c.bus.ping(7)).addr == 7
+        with pytest.raises(MicroServoTimeout):
+            await c.bus.ping(2)
+        assert math.isfinite(c.world.joint("wrist_pitch").position)
