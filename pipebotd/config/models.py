@@ -61,6 +61,8 @@ class HerkulexBus(Section):
         "shoulder_yaw": 2,
         "elbow": 3,
     }
+    ack_policy: Literal[0, 1, 2] = 1
+    """RAM 1 of the servos: 0 STAT only, 1 reads (factory default), 2 always."""
 
 
 class MicroServoBus(Section):

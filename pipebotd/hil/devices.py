@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from drivers.common.emulator import ByteEmulator
+from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
+from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim
+from pipebotd.config.models import HerkulexBus, MicroServoBus
 from pipebotd.hil.world import World
 
 
@@ -50,4 +53,29 @@ class HilOptions:
 
 def build_devices(world: World, options: HilOptions, rng: random.Random) -> list[Device]:
     devices: list[Device] = []
+    devices += _arm_buses(world, rng)
     return devices
+
+
+def _arm_buses(world: World, rng: random.Random) -> list[Device]:
+    """The arm's two chains, IDs as in the config defaults; servos are world participants."""
+    herkulex_ids: dict[str, int] = HerkulexBus.model_fields["ids"].default
+    micro_ids: dict[str, int] = MicroServoBus.model_fields["ids"].default
+    herkulex = HerkulexEmulator(
+        [ServoSim(sid, name) for name, sid in herkulex_ids.items()],
+        world,
+        random.Random(rng.getrandbits(32)),
+    )
+    micro = MicroServoEmulator(
+        [
+            MicroServoSim.linear_guide(sid, name)
+            if name == "linear_guide"
+            else MicroServoSim(sid, name)
+            for name, sid in micro_ids.items()
+        ],
+        world,
+        random.Random(rng.getrandbits(32)),
+    )
+    world.add(herkulex)
+    world.add(micro)
+    return [PtyDevice("herkulex", herkulex), PtyDevice("microservo", micro)]
