@@ -22,6 +22,7 @@ from drivers.herkulex.client import (
 from drivers.herkulex.codec import (
     BROADCAST_ID,
     DRS_0101,
+    DRS_0402,
     AckPolicy,
     IJog,
     IJogEntry,
@@ -381,3 +382,29 @@ def test_torque_off_frame_constant() -> None:
         RegisterWriteFrame
     )
     assert math.isclose(DRS_0101.deg_per_count, 0.325)
+
+
+async def test_drs_0402_scale_and_i_jog(hil_dir: Path, paper_scenario: Scenario) -> None:
+    """The steering servo's model: 0.02778°/count around 16384, 15-bit positions."""
+    world = World(paper_scenario)
+    emu = HerkulexEmulator([ServoSim(5, "steering", DRS_0402)], world)
+    world.add(emu)
+    port = PtyPort("steer", emu, hil_dir, 115200)
+    port.open()
+    bus = HerkulexBus(port.path, publish=Recorder(), models={5: DRS_0402}, joints={"steering": 5})
+    tasks = [asyncio.create_task(bus.run()), asyncio.create_task(physics(world))]
+    try:
+        await bus.wait_connected(2.0)
+        assert await bus.read_position(5) == 16384
+        await bus.torque(5, "on")
+        goal = DRS_0402.rad_to_counts(math.radians(-25.0))
+        await bus.i_jog({5: goal}, playtime_ticks=20)
+        await asyncio.sleep(0.35)
+        assert abs(await bus.read_position(5) - goal) <= 35
+        assert math.degrees(await bus.read_position_rad(5)) == pytest.approx(-25.0, abs=1.0)
+        assert math.degrees(world.joint("steering").position) == pytest.approx(-25.0, abs=1.0)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        port.close()

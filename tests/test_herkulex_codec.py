@@ -279,7 +279,7 @@ def test_fuzz_garbage_and_mutations_raise_only_codec_error() -> None:
         IJog((IJogEntry(1, 512, 4, 60),)).to_bytes(),
     ]
     reader = PacketReader()
-    for i in range(10_000):
+    for i in range(20_000):  # 10,000 garbage + 10,000 mutated
         if i % 2:
             data = bytes(rng.randrange(256) for _ in range(rng.randint(0, 40)))
         else:

@@ -41,6 +41,8 @@ from drivers.herkulex.codec import (
     BadChecksum,
     Garbage,
     HerkulexCodecError,
+    IJog,
+    IJogEntry,
     JogFlag,
     Packet,
     PacketReader,
@@ -205,7 +207,7 @@ class HerkulexBus:
         retries: int = 2,
         joints: Mapping[str, int] | None = None,
         models: Mapping[int, ServoModel] | None = None,
-        ack_policy: AckPolicy = AckPolicy.READS,
+        ack_policy: AckPolicy | int = AckPolicy.READS,
         reconnect_interval_s: float = 0.5,
         device: str = "herkulex",
     ) -> None:
@@ -216,7 +218,7 @@ class HerkulexBus:
         self.joints: dict[str, int] = dict(joints or {})
         self._names = {sid: name for name, sid in self.joints.items()}
         self.models: dict[int, ServoModel] = dict(models or {})
-        self.default_ack_policy = ack_policy
+        self.default_ack_policy = AckPolicy(ack_policy)
         self.ack_policy: dict[int, AckPolicy] = {}
         self.link = ChainLink(
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
@@ -427,6 +429,24 @@ class HerkulexBus:
             SJogEntry(sid, self._clamp(sid, counts), int(flags)) for sid, counts in goals.items()
         )
         await self.request(SJog(playtime_ticks, entries))
+
+    async def i_jog(
+        self,
+        goals: Mapping[int, int],
+        playtime_ticks: int | Mapping[int, int],
+        flags: JogFlag = JogFlag.GREEN,
+    ) -> None:
+        """Independent jog: goal counts per servo, each with its own playtime if a mapping."""
+        entries = tuple(
+            IJogEntry(
+                sid,
+                self._clamp(sid, counts),
+                int(flags),
+                playtime_ticks if isinstance(playtime_ticks, int) else playtime_ticks[sid],
+            )
+            for sid, counts in goals.items()
+        )
+        await self.request(IJog(entries))
 
     async def s_jog_rad(
         self, goals_rad: Mapping[int, float], playtime_s: float, flags: JogFlag = JogFlag.GREEN
