@@ -17,6 +17,9 @@ from drivers.leica.emulator import StationModel, TotalStationEmulator
 from drivers.rolling_base.emulator import RollingBaseEmulator
 from pipebotd.config.models import RobotGeometry
 from pipebotd.hil.multirotor import Hexarotor, HexarotorParams
+from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
+from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim
+from pipebotd.config.models import HerkulexBus, MicroServoBus
 from pipebotd.hil.world import World
 
 
@@ -65,6 +68,7 @@ def build_devices(world: World, options: HilOptions, rng: random.Random) -> list
     )
     devices.append(PtyDevice("total-station", station))
     devices.append(autopilot_device(world, options))
+    devices += _arm_buses(world, rng)
     return devices
 
 
@@ -88,3 +92,27 @@ def autopilot_device(world: World, options: HilOptions) -> UdpDevice:
         px4.faults,
         extra={"emulator": px4, "airframe": airframe},
     )
+
+
+def _arm_buses(world: World, rng: random.Random) -> list[Device]:
+    """The arm's two chains, IDs as in the config defaults; servos are world participants."""
+    herkulex_ids: dict[str, int] = HerkulexBus.model_fields["ids"].default
+    micro_ids: dict[str, int] = MicroServoBus.model_fields["ids"].default
+    herkulex = HerkulexEmulator(
+        [ServoSim(sid, name) for name, sid in herkulex_ids.items()],
+        world,
+        random.Random(rng.getrandbits(32)),
+    )
+    micro = MicroServoEmulator(
+        [
+            MicroServoSim.linear_guide(sid, name)
+            if name == "linear_guide"
+            else MicroServoSim(sid, name)
+            for name, sid in micro_ids.items()
+        ],
+        world,
+        random.Random(rng.getrandbits(32)),
+    )
+    world.add(herkulex)
+    world.add(micro)
+    return [PtyDevice("herkulex", herkulex), PtyDevice("microservo", micro)]
