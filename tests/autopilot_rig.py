@@ -24,8 +24,11 @@ class Rig:
     seen: list[tuple[str, object]] = field(default_factory=list)
 
     def events(self, kind: str | None = None) -> list[DeviceEvent]:
-        return [m for t, m in self.seen if isinstance(m, DeviceEvent)
-                and (kind is None or m.kind == kind)]
+        return [
+            m
+            for t, m in self.seen
+            if isinstance(m, DeviceEvent) and (kind is None or m.kind == kind)
+        ]
 
     def topics(self) -> set[str]:
         return {t for t, _ in self.seen}
@@ -45,7 +48,7 @@ async def physics(world: World, hz: float = 100.0, speedup: float = 1.0) -> None
 async def wait_until(predicate: object, timeout_s: float, what: str = "condition") -> None:
     assert callable(predicate)
     async with asyncio.timeout(timeout_s):
-        while not predicate():  # noqa: ASYNC110 - polls state other tasks and threads write
+        while not predicate():
             await asyncio.sleep(0.02)
 
 
@@ -64,8 +67,9 @@ async def flying_rig(
     guidance = Guidance()
     airframe = Hexarotor(world, guidance)
     world.add(airframe)
-    px4 = Px4Emulator(("127.0.0.1", port), airframe, guidance, heartbeat_hz=heartbeat_hz,
-                      params=params)
+    px4 = Px4Emulator(
+        ("127.0.0.1", port), airframe, guidance, heartbeat_hz=heartbeat_hz, params=params
+    )
     rig = Rig(world, px4, airframe, AutopilotLink("", connect_timeout_s=5.0))
     rig.link = AutopilotLink(
         f"udpin://127.0.0.1:{port}",
@@ -90,8 +94,12 @@ async def flying_rig(
                 t.cancel()
 
 
-async def produce_setpoints(link: AutopilotLink, target: tuple[float, float, float, float],
-                            duration_s: float, rate_hz: float = 20.0) -> None:
+async def produce_setpoints(
+    link: AutopilotLink,
+    target: tuple[float, float, float, float],
+    duration_s: float,
+    rate_hz: float = 20.0,
+) -> None:
     """A controller streaming one target for a while."""
     loop = asyncio.get_running_loop()
     end = loop.time() + duration_s

@@ -90,7 +90,8 @@ class GroundStation(asyncio.DatagramProtocol):
 async def gcs_on(port: int) -> AsyncIterator[GroundStation]:
     loop = asyncio.get_running_loop()
     transport, gcs = await loop.create_datagram_endpoint(
-        GroundStation, local_addr=("127.0.0.1", port))
+        GroundStation, local_addr=("127.0.0.1", port)
+    )
     try:
         yield gcs
     finally:
@@ -98,9 +99,9 @@ async def gcs_on(port: int) -> AsyncIterator[GroundStation]:
 
 
 @contextlib.asynccontextmanager
-async def emulated_px4(scenario: Scenario, port: int,
-                       params: dict[str, float] | None = None) -> AsyncIterator[
-                           tuple[Px4Emulator, World, GroundStation]]:
+async def emulated_px4(
+    scenario: Scenario, port: int, params: dict[str, float] | None = None
+) -> AsyncIterator[tuple[Px4Emulator, World, GroundStation]]:
     world = World(scenario)
     guidance = Guidance()
     airframe = Hexarotor(world, guidance)
@@ -124,8 +125,9 @@ def test_custom_mode_encoding_matches_px4() -> None:
             assert decode_custom_mode(custom_mode(main, sub)) == (main, sub)
 
 
-async def test_a_ground_station_sees_a_px4_hexarotor(paper_scenario: Scenario,
-                                                     udp_port: int) -> None:
+async def test_a_ground_station_sees_a_px4_hexarotor(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with emulated_px4(paper_scenario, udp_port) as (px4, _world, gcs):
         hb = await gcs.next("HEARTBEAT")
         assert (hb.type, hb.autopilot) == (13, 12)
@@ -149,8 +151,9 @@ async def test_a_ground_station_sees_a_px4_hexarotor(paper_scenario: Scenario,
         assert battery.battery_remaining == 100
 
 
-async def test_commands_are_acked_to_the_requester_and_idempotent(paper_scenario: Scenario,
-                                                                 udp_port: int) -> None:
+async def test_commands_are_acked_to_the_requester_and_idempotent(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with emulated_px4(paper_scenario, udp_port) as (px4, _world, gcs):
         for _ in range(2):  # MAVSDK resends a command when the ACK is slow
             ack = await gcs.command(400, 1.0)
@@ -169,8 +172,9 @@ async def test_commands_are_acked_to_the_requester_and_idempotent(paper_scenario
         assert not px4.armed
 
 
-async def test_health_failure_denies_arming_unless_forced(paper_scenario: Scenario,
-                                                          udp_port: int) -> None:
+async def test_health_failure_denies_arming_unless_forced(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with emulated_px4(paper_scenario, udp_port) as (px4, _world, gcs):
         px4.faults.update({"health_failure": True})
         n = len(gcs.by_type["SYS_STATUS"])
@@ -181,11 +185,13 @@ async def test_health_failure_denies_arming_unless_forced(paper_scenario: Scenar
         assert px4.armed
 
 
-async def test_takeoff_altitude_comes_from_the_parameter(paper_scenario: Scenario,
-                                                         udp_port: int) -> None:
+async def test_takeoff_altitude_comes_from_the_parameter(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with emulated_px4(paper_scenario, udp_port) as (px4, world, gcs):
-        gcs.send(gcs.mav.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 1.5,
-                                          mavlink.MAV_PARAM_TYPE_REAL32))
+        gcs.send(
+            gcs.mav.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 1.5, mavlink.MAV_PARAM_TYPE_REAL32)
+        )
         value = await gcs.next("PARAM_VALUE")
         assert value.param_id == "MIS_TAKEOFF_ALT" and value.param_value == pytest.approx(1.5)
         assert (await gcs.command(22)).result == 2  # disarmed
@@ -197,8 +203,9 @@ async def test_takeoff_altitude_comes_from_the_parameter(paper_scenario: Scenari
         assert px4.landed_state() == 2
 
 
-async def test_offboard_needs_setpoints_and_fails_safe_without_them(paper_scenario: Scenario,
-                                                                    udp_port: int) -> None:
+async def test_offboard_needs_setpoints_and_fails_safe_without_them(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     params = {"COM_OF_LOSS_T": 0.5, "COM_OBL_HOLD_T": 1.0}
     async with emulated_px4(paper_scenario, udp_port, params) as (px4, world, gcs):
         await gcs.command(400, 1.0)
@@ -206,8 +213,11 @@ async def test_offboard_needs_setpoints_and_fails_safe_without_them(paper_scenar
 
         async def stream(seconds: float) -> None:
             for _ in range(int(seconds * 20)):
-                gcs.send(gcs.mav.set_position_target_local_ned_encode(
-                    0, 1, 1, 1, 0x9F8, 0.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+                gcs.send(
+                    gcs.mav.set_position_target_local_ned_encode(
+                        0, 1, 1, 1, 0x9F8, 0.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0.0, 0.0
+                    )
+                )
                 await asyncio.sleep(0.05)
 
         await stream(0.3)
@@ -229,32 +239,45 @@ def test_garbage_never_crashes_the_emulator(data: bytes) -> None:
     class Still:
         def kinematics(self) -> Any:
             from drivers.autopilot.emulator import Kinematics
-            return Kinematics((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                              (0.0, 0.0, 0.0), True)
+
+            return Kinematics(
+                (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), True
+            )
 
     px4 = Px4Emulator(("127.0.0.1", 9), Still(), Guidance())
     sent: list[bytes] = []
     px4.attach(sent.append)
     valid = px4.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(
-        mavlink.MAVLink(None, 255, 190))
+        mavlink.MAVLink(None, 255, 190)
+    )
     px4.feed(data)
     px4.feed(data + valid)
     px4.feed(bytes(b ^ 0x55 for b in valid))
     assert px4.stats.rx_messages >= 0
 
 
-async def test_pipebot_hil_serves_the_autopilot(paper_scenario: Scenario, udp_port: int,
-                                                tmp_path: Path) -> None:
+async def test_pipebot_hil_serves_the_autopilot(
+    paper_scenario: Scenario, udp_port: int, tmp_path: Path
+) -> None:
     """``pipebot-hil`` as its own process: QGroundControl's view, and a fault via the socket."""
     ports_json = tmp_path / "ports.json"
     async with gcs_on(udp_port) as gcs:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "pipebotd.hil.launcher",
-            "--scenario", str(ROOT / "config" / "scenarios" / "paper-two-arrays.toml"),
-            "--ports-json", str(ports_json), "--dir", str(tmp_path / "hil"),
-            "--mavlink-port", str(udp_port),
-            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+            sys.executable,
+            "-m",
+            "pipebotd.hil.launcher",
+            "--scenario",
+            str(ROOT / "config" / "scenarios" / "paper-two-arrays.toml"),
+            "--ports-json",
+            str(ports_json),
+            "--dir",
+            str(tmp_path / "hil"),
+            "--mavlink-port",
+            str(udp_port),
+            cwd=ROOT,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
         )
         try:
             assert proc.stdout is not None
@@ -267,8 +290,9 @@ async def test_pipebot_hil_serves_the_autopilot(paper_scenario: Scenario, udp_po
             local = await gcs.next("LOCAL_POSITION_NED")
             assert local.z == pytest.approx(-0.174, abs=1e-3)
             control = HilControl(ready["ports"]["control"])
-            reply = await control.request({"cmd": "fault", "device": "autopilot",
-                                           "set": {"heartbeat_loss": True}})
+            reply = await control.request(
+                {"cmd": "fault", "device": "autopilot", "set": {"heartbeat_loss": True}}
+            )
             assert reply["faults"]["heartbeat_loss"] is True
             await asyncio.sleep(0.3)
             beats = len(gcs.by_type["HEARTBEAT"])

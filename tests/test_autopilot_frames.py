@@ -41,8 +41,7 @@ def test_axes() -> None:
 
 
 @given(coord, coord, coord, coord, coord, coord)
-def test_position_round_trip(x: float, y: float, z: float, hx: float, hy: float,
-                             hz: float) -> None:
+def test_position_round_trip(x: float, y: float, z: float, hx: float, hy: float, hz: float) -> None:
     home = (hx, hy, hz)
     back = ned_to_enu(enu_to_ned([x, y, z], home), home)
     assert back == pytest.approx((x, y, z), abs=1e-6)

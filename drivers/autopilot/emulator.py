@@ -400,7 +400,9 @@ class Px4Emulator:
         self.armed = False
         self._statustext(6, f"Disarmed ({why})")
         if self.main_mode == MainMode.AUTO and self.sub_mode in (
-            AutoMode.LAND, AutoMode.RTL, AutoMode.TAKEOFF
+            AutoMode.LAND,
+            AutoMode.RTL,
+            AutoMode.TAKEOFF,
         ):
             self._set_mode(MainMode.AUTO, AutoMode.LOITER)
 
@@ -534,7 +536,16 @@ class Px4Emulator:
         version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # PX4 v1.15.0 official
         self._send(
             self.mav.autopilot_version_encode(
-                caps, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0032,
+                caps,
+                version,
+                version,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0x26AC,
+                0x0032,
                 0x5049504542_4F54,
             )
         )
@@ -569,8 +580,11 @@ class Px4Emulator:
         names = list(self.params)
         self._send(
             self.mav.param_value_encode(
-                name.encode(), self.params[name], mavlink.MAV_PARAM_TYPE_REAL32,
-                len(names), names.index(name),
+                name.encode(),
+                self.params[name],
+                mavlink.MAV_PARAM_TYPE_REAL32,
+                len(names),
+                names.index(name),
             )
         )
 
@@ -580,18 +594,23 @@ class Px4Emulator:
         mask = int(msg.type_mask)
         if msg.coordinate_frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED):
             return
-        position: Vec3 = (
-            (msg.x, msg.y, msg.z) if not mask & POSITION_IGNORE else (math.nan,) * 3
-        )
+        position: Vec3 = (msg.x, msg.y, msg.z) if not mask & POSITION_IGNORE else (math.nan,) * 3
         velocity: Vec3 = (msg.vx, msg.vy, msg.vz) if not mask & VELOCITY_IGNORE else (0.0,) * 3
         if msg.coordinate_frame == MAV_FRAME_BODY_NED:
             yaw = self.airframe.kinematics().rpy_rad[2]
             c, s = math.cos(yaw), math.sin(yaw)
-            velocity = (c * velocity[0] - s * velocity[1], s * velocity[0] + c * velocity[1],
-                        velocity[2])
+            velocity = (
+                c * velocity[0] - s * velocity[1],
+                s * velocity[0] + c * velocity[1],
+                velocity[2],
+            )
             position = (math.nan,) * 3
         receipt = SetpointReceipt(
-            time.monotonic_ns(), int(msg.coordinate_frame), mask, position, velocity,
+            time.monotonic_ns(),
+            int(msg.coordinate_frame),
+            mask,
+            position,
+            velocity,
             msg.yaw if not mask & YAW_IGNORE else math.nan,
         )
         self._last_setpoint = receipt
@@ -602,15 +621,21 @@ class Px4Emulator:
 
     def _external_position(self, p_ned: Vec3) -> None:
         self.stats.external_positions += 1
-        self.external_positions.append((time.monotonic_ns(), (float(p_ned[0]), float(p_ned[1]),
-                                                              float(p_ned[2]))))
+        self.external_positions.append(
+            (time.monotonic_ns(), (float(p_ned[0]), float(p_ned[1]), float(p_ned[2])))
+        )
 
     # ---- commander / navigator ----------------------------------------------------------
 
     def _set_mode(self, main: MainMode, sub: AutoMode = AutoMode.NONE) -> None:
         if (main, sub) != (self.main_mode, self.sub_mode):
-            log.info("emulator: mode %s.%s → %s.%s", self.main_mode.name, self.sub_mode.name,
-                     main.name, sub.name)
+            log.info(
+                "emulator: mode %s.%s → %s.%s",
+                self.main_mode.name,
+                self.sub_mode.name,
+                main.name,
+                sub.name,
+            )
         self.main_mode, self.sub_mode = main, sub
 
     def _capture_hold(self) -> None:
@@ -688,11 +713,7 @@ class Px4Emulator:
         elif not (self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.LOITER):
             self._offboard_lost_at = None
         heard = self._last_gcs_heartbeat
-        if (
-            heard is not None
-            and not self._dl_lost
-            and now - heard > self.params["COM_DL_LOSS_T"]
-        ):
+        if heard is not None and not self._dl_lost and now - heard > self.params["COM_DL_LOSS_T"]:
             self._dl_lost = True
             action = int(self.params["NAV_DLL_ACT"])
             self._statustext(4, "Failsafe: data link lost")
@@ -707,9 +728,12 @@ class Px4Emulator:
                     self._set_mode(MainMode.AUTO, AutoMode.LAND)
         fraction = self._battery_reading()
         if (
-            self.armed and not self.landed and fraction < self.params["BAT_CRIT_THR"]
-            and not (self.main_mode == MainMode.AUTO and self.sub_mode in (AutoMode.RTL,
-                                                                           AutoMode.LAND))
+            self.armed
+            and not self.landed
+            and fraction < self.params["BAT_CRIT_THR"]
+            and not (
+                self.main_mode == MainMode.AUTO and self.sub_mode in (AutoMode.RTL, AutoMode.LAND)
+            )
             and not self._pilot_took_over
         ):
             self._statustext(2, "Failsafe: critical battery, return")
@@ -744,9 +768,8 @@ class Px4Emulator:
             vel = (0.0, 0.0, self.params["MPC_LAND_SPEED"])
         elif self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.RTL:
             pos, vel = self._rtl_setpoint(k)
-        climb_request = (
-            (math.isfinite(pos[2]) and pos[2] < k.position_ned[2] - 0.3)
-            or (not math.isfinite(pos[2]) and vel[2] < -0.1)
+        climb_request = (math.isfinite(pos[2]) and pos[2] < k.position_ned[2] - 0.3) or (
+            not math.isfinite(pos[2]) and vel[2] < -0.1
         )
         if self.landed:
             g.lift = climb_request
@@ -763,7 +786,10 @@ class Px4Emulator:
         if self._rtl_phase == "climb":
             if d > alt_d + 0.2:
                 return (self._hold_ned[0], self._hold_ned[1], min(alt_d, self._hold_ned[2])), (
-                    0.0, 0.0, 0.0)
+                    0.0,
+                    0.0,
+                    0.0,
+                )
             self._rtl_phase = "return"
             self._hold_ned = (n, e, d)
         if self._rtl_phase == "return":
@@ -836,11 +862,23 @@ class Px4Emulator:
             if self.faults.health_failure:
                 health &= ~(SENSOR_GYRO | SENSOR_ACCEL | SENSOR_PREARM_CHECK)
             fraction = self._battery_reading()
-            self._send(m.sys_status_encode(
-                SENSORS_PRESENT | SENSOR_PREARM_CHECK, SENSORS_PRESENT | SENSOR_PREARM_CHECK,
-                health, 250, int(self._voltage_v(fraction) * 1000), 1200 if self.armed else 50,
-                int(fraction * 100), 0, 0, 0, 0, 0, 0,
-            ))
+            self._send(
+                m.sys_status_encode(
+                    SENSORS_PRESENT | SENSOR_PREARM_CHECK,
+                    SENSORS_PRESENT | SENSOR_PREARM_CHECK,
+                    health,
+                    250,
+                    int(self._voltage_v(fraction) * 1000),
+                    1200 if self.armed else 50,
+                    int(fraction * 100),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
         elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._send(m.extended_sys_state_encode(0, self.landed_state()))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -850,11 +888,19 @@ class Px4Emulator:
             lat, lon, alt = ned_to_geodetic(k.position_ned, *self.home_geodetic)
             v = k.velocity_ned
             hdg = int(math.degrees(k.rpy_rad[2]) % 360 * 100)
-            self._send(m.global_position_int_encode(
-                t_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-                int(-k.position_ned[2] * 1000), int(v[0] * 100), int(v[1] * 100),
-                int(v[2] * 100), hdg,
-            ))
+            self._send(
+                m.global_position_int_encode(
+                    t_ms,
+                    int(lat * 1e7),
+                    int(lon * 1e7),
+                    int(alt * 1000),
+                    int(-k.position_ned[2] * 1000),
+                    int(v[0] * 100),
+                    int(v[1] * 100),
+                    int(v[2] * 100),
+                    hdg,
+                )
+            )
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             r, w = k.rpy_rad, k.rates_rad_s
             self._send(m.attitude_encode(t_ms, r[0], r[1], r[2], w[0], w[1], w[2]))
@@ -865,23 +911,51 @@ class Px4Emulator:
         elif msg_id == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
             fraction = self._battery_reading()
             cell_mv = int(self._voltage_v(fraction) / 6 * 1000)
-            self._send(m.battery_status_encode(
-                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500,
-                [cell_mv] * 6 + [65535] * 4, 1200 if self.armed else 50,
-                int((1.0 - fraction) * 10000), -1, int(fraction * 100),
-            ))
+            self._send(
+                m.battery_status_encode(
+                    0,
+                    mavlink.MAV_BATTERY_FUNCTION_ALL,
+                    mavlink.MAV_BATTERY_TYPE_LIPO,
+                    2500,
+                    [cell_mv] * 6 + [65535] * 4,
+                    1200 if self.armed else 50,
+                    int((1.0 - fraction) * 10000),
+                    -1,
+                    int(fraction * 100),
+                )
+            )
         elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = self.home_geodetic
-            self._send(m.home_position_encode(
-                int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 0.0, 0.0, 0.0,
-                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-            ))
+            self._send(
+                m.home_position_encode(
+                    int(lat * 1e7),
+                    int(lon * 1e7),
+                    int(alt * 1000),
+                    0.0,
+                    0.0,
+                    0.0,
+                    [1.0, 0.0, 0.0, 0.0],
+                    0.0,
+                    0.0,
+                    0.0,
+                )
+            )
         elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             lat, lon, alt = ned_to_geodetic(k.position_ned, *self.home_geodetic)
-            self._send(m.gps_raw_int_encode(
-                int(time.time() * 1e6), 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-                80, 120, 0, 65535, 14,
-            ))
+            self._send(
+                m.gps_raw_int_encode(
+                    int(time.time() * 1e6),
+                    3,
+                    int(lat * 1e7),
+                    int(lon * 1e7),
+                    int(alt * 1000),
+                    80,
+                    120,
+                    0,
+                    65535,
+                    14,
+                )
+            )
 
     @staticmethod
     def _voltage_v(fraction: float) -> float:

@@ -13,13 +13,12 @@ from typing import Any, Protocol
 
 from drivers.autopilot.emulator import Guidance, Px4Emulator
 from drivers.common.emulator import ByteEmulator
-from drivers.leica.emulator import StationModel, TotalStationEmulator
-from drivers.rolling_base.emulator import RollingBaseEmulator
-from pipebotd.config.models import RobotGeometry
-from pipebotd.hil.multirotor import Hexarotor, HexarotorParams
 from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
+from drivers.leica.emulator import StationModel, TotalStationEmulator
 from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim
-from pipebotd.config.models import HerkulexBus, MicroServoBus
+from drivers.rolling_base.emulator import RollingBaseEmulator
+from pipebotd.config.models import HerkulexBus, MicroServoBus, RobotGeometry
+from pipebotd.hil.multirotor import Hexarotor, HexarotorParams
 from pipebotd.hil.world import World
 
 

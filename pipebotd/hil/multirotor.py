@@ -73,8 +73,9 @@ class Pid:
 
     def update(self, error: float, dt_s: float) -> float:
         if math.isfinite(self.t_int_s):
-            self.integral = max(-self.integral_limit,
-                                min(self.integral_limit, self.integral + error * dt_s))
+            self.integral = max(
+                -self.integral_limit, min(self.integral_limit, self.integral + error * dt_s)
+            )
         derivative = 0.0 if self.last_error is None else (error - self.last_error) / dt_s
         self.last_error = error
         integral_term = self.integral / self.t_int_s if math.isfinite(self.t_int_s) else 0.0
@@ -121,8 +122,11 @@ class Hexarotor:
         self.touchdown_speed_m_s = 0.0
         # Eq. 19 gains per axis (x, y, z in {E}; roll, pitch, yaw rates).
         self.vel_pid = [Pid(3.0, 6.0, 0.05), Pid(3.0, 6.0, 0.05), Pid(4.0, 2.0, 0.0)]
-        self.rate_pid = [Pid(18.0, 2.0, 0.02, 0.3), Pid(18.0, 2.0, 0.02, 0.3),
-                         Pid(8.0, 4.0, 0.0, 0.3)]
+        self.rate_pid = [
+            Pid(18.0, 2.0, 0.02, 0.3),
+            Pid(18.0, 2.0, 0.02, 0.3),
+            Pid(8.0, 4.0, 0.0, 0.3),
+        ]
         self.k_pos_xy = 0.95
         self.k_pos_z = 1.5
         self.k_att = (6.0, 6.0, 2.0)
@@ -217,8 +221,11 @@ class Hexarotor:
         self.omega_sq = omega_sq
         u = self.mix @ omega_sq
         r = np.array(rotation_from_rpy(roll, pitch, yaw))
-        acc = r[:, 2] * (u[0] / p.mass_kg) - np.array([0.0, 0.0, G]) - vel * (
-            p.linear_drag_n_s_m / p.mass_kg)
+        acc = (
+            r[:, 2] * (u[0] / p.mass_kg)
+            - np.array([0.0, 0.0, G])
+            - vel * (p.linear_drag_n_s_m / p.mass_kg)
+        )
         w = v.rates_rad_s
         w_dot = (u[1:] - np.cross(w, self.inertia * w)) / self.inertia
         vel += acc * h
@@ -258,8 +265,7 @@ class Hexarotor:
         g, p = self.guidance, self.p
         sp_ned = g.position_ned
         # NED setpoint components → {E}: n → y, e → x, d → -z (NaN stays "velocity only").
-        sp_e = (sp_ned[1] + self.home_e[0], sp_ned[0] + self.home_e[1],
-                -sp_ned[2] + self.home_e[2])
+        sp_e = (sp_ned[1] + self.home_e[0], sp_ned[0] + self.home_e[1], -sp_ned[2] + self.home_e[2])
         ff_e = ned_to_enu_vector(g.velocity_ned)
         kpos = (self.k_pos_xy, self.k_pos_xy, self.k_pos_z)
         v_sp = [
@@ -289,8 +295,9 @@ class Hexarotor:
         errors = (roll_sp - roll, pitch_sp - pitch, wrap_pi(yaw_sp - yaw))
         limits = (3.0, 3.0, self.p.max_yaw_rate_rad_s)
         rate_sp = [max(-limits[i], min(limits[i], self.k_att[i] * errors[i])) for i in range(3)]
-        alpha = np.array([self.rate_pid[i].update(rate_sp[i] - float(rates[i]), h)
-                          for i in range(3)])
+        alpha = np.array(
+            [self.rate_pid[i].update(rate_sp[i] - float(rates[i]), h) for i in range(3)]
+        )
         torque = alpha * self.inertia
         # Roll and pitch before yaw: the rotors' yaw authority is small (C_D ≪ d·C_T).
         torque[:2] = np.clip(torque[:2], -3.0, 3.0)

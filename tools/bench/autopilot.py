@@ -75,8 +75,9 @@ async def serve_emulator(port: int, out: Path) -> None:
         await stop.wait()
         for t in tasks:
             t.cancel()
-    out.write_text(json.dumps({"first_seen": list(first_seen.items()),  # noqa: ASYNC240
-                               "setpoints": px4.stats.setpoints}))
+    out.write_text(
+        json.dumps({"first_seen": list(first_seen.items()), "setpoints": px4.stats.setpoints})
+    )
 
 
 # ---- the client side --------------------------------------------------------------------------
@@ -95,8 +96,9 @@ class Phase:
         return round(self.base + 0.001 * k, 4)
 
 
-async def produce(phase: Phase, seconds: float, rate_hz: float,
-                  send: Callable[[float], None]) -> None:
+async def produce(
+    phase: Phase, seconds: float, rate_hz: float, send: Callable[[float], None]
+) -> None:
     loop = asyncio.get_running_loop()
     period = 1.0 / rate_hz
     cpu0, wall0 = time.process_time(), time.monotonic()
@@ -135,18 +137,25 @@ async def mavsdk_alone(port: int, phase: Phase, seconds: float, rate_hz: float) 
                 phase.messages += 1
 
         async with asyncio.TaskGroup() as tg:
-            subs = [tel.subscribe_position_velocity_ned(), tel.subscribe_attitude_euler(),
-                    tel.subscribe_landed_state(), tel.subscribe_armed(),
-                    tel.subscribe_flight_mode(), tel.subscribe_battery(), tel.subscribe_health(),
-                    tel.subscribe_status_text()]
+            subs = [
+                tel.subscribe_position_velocity_ned(),
+                tel.subscribe_attitude_euler(),
+                tel.subscribe_landed_state(),
+                tel.subscribe_armed(),
+                tel.subscribe_flight_mode(),
+                tel.subscribe_battery(),
+                tel.subscribe_health(),
+                tel.subscribe_status_text(),
+            ]
             tasks = [tg.create_task(consume(g)) for g in subs]
             await off.set_position_ned(PositionNedYaw(phase.base, 0.0, -0.2, 0.0))
             await off.start()
             pending: set[asyncio.Future[Any]] = set()
 
             def send(north: float) -> None:
-                fut = asyncio.ensure_future(off.set_position_ned(
-                    PositionNedYaw(north, 0.0, -0.2, 0.0)))
+                fut = asyncio.ensure_future(
+                    off.set_position_ned(PositionNedYaw(north, 0.0, -0.2, 0.0))
+                )
                 pending.add(fut)
                 fut.add_done_callback(pending.discard)
 
@@ -159,22 +168,32 @@ async def mavsdk_alone(port: int, phase: Phase, seconds: float, rate_hz: float) 
         mavsdk.destroy()
 
 
-async def with_link(port: int, phase: Phase, seconds: float, rate_hz: float,
-                    record_mavlink: bool) -> None:
+async def with_link(
+    port: int, phase: Phase, seconds: float, rate_hz: float, record_mavlink: bool
+) -> None:
     from drivers.autopilot.client import AutopilotLink
 
     def sink(topic: str, msg: object) -> None:
         phase.messages += 1
 
-    link = AutopilotLink(f"udpin://127.0.0.1:{port}", publish=sink, setpoint_rate_hz=rate_hz,
-                         setpoint_watchdog_s=0.5, record_mavlink=record_mavlink)
+    link = AutopilotLink(
+        f"udpin://127.0.0.1:{port}",
+        publish=sink,
+        setpoint_rate_hz=rate_hz,
+        setpoint_watchdog_s=0.5,
+        record_mavlink=record_mavlink,
+    )
     async with asyncio.TaskGroup() as tg:
         runner = tg.create_task(link.run())
         await link.wait_ready(10.0)
         link.set_position_setpoint_ned(phase.base, 0.0, -0.2, 0.0)
         await link.start_offboard()
-        await produce(phase, seconds, rate_hz,
-                      lambda north: link.set_position_setpoint_ned(north, 0.0, -0.2, 0.0))
+        await produce(
+            phase,
+            seconds,
+            rate_hz,
+            lambda north: link.set_position_setpoint_ned(north, 0.0, -0.2, 0.0),
+        )
         await link.stop_offboard()
         runner.cancel()
 
@@ -194,7 +213,7 @@ async def main_async(args: argparse.Namespace) -> None:
 
     port = free_udp_port()
     out = Path(tempfile.mkdtemp()) / "receipts.json"
-    child = subprocess.Popen(  # noqa: ASYNC220 - started once, before measuring
+    child = subprocess.Popen(
         [sys.executable, __file__, "--serve-emulator", str(port), str(out)],
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
@@ -205,8 +224,9 @@ async def main_async(args: argparse.Namespace) -> None:
             if phase.name == "mavsdk":
                 await mavsdk_alone(port, phase, args.seconds, args.rate)
             else:
-                await with_link(port, phase, args.seconds, args.rate,
-                                record_mavlink=phase.name == "link+raw")
+                await with_link(
+                    port, phase, args.seconds, args.rate, record_mavlink=phase.name == "link+raw"
+                )
             await asyncio.sleep(0.5)
     finally:
         child.send_signal(signal.SIGTERM)
@@ -214,18 +234,26 @@ async def main_async(args: argparse.Namespace) -> None:
     receipts = json.loads(out.read_text())
     first_seen = {float(k): int(t) for k, t in receipts["first_seen"]}
     base_cpu = phases[0].cpu_s / phases[0].wall_s
-    print(f"autopilot link benchmark: {args.rate:.0f} Hz setpoints for {args.seconds:.0f} s "
-          f"per phase, PX4-like telemetry (LOCAL_POSITION_NED 30 Hz, ATTITUDE 30 Hz, …)")
-    print(f"{'phase':10} {'sent':>5} {'recv':>5} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
-          f"{'CPU %':>6} {'vs mavsdk':>9} {'samples':>8}")
+    print(
+        f"autopilot link benchmark: {args.rate:.0f} Hz setpoints for {args.seconds:.0f} s "
+        f"per phase, PX4-like telemetry (LOCAL_POSITION_NED 30 Hz, ATTITUDE 30 Hz, …)"
+    )
+    print(
+        f"{'phase':10} {'sent':>5} {'recv':>5} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
+        f"{'CPU %':>6} {'vs mavsdk':>9} {'samples':>8}"
+    )
     for phase in phases:
         lat = latencies_ms(phase, first_seen)
         cpu = phase.cpu_s / phase.wall_s
-        print(f"{phase.name:10} {len(phase.sent):5d} {len(lat):5d} "
-              f"{statistics.median(lat):7.2f} {pct(lat, 0.99):7.2f} {max(lat):7.2f} "
-              f"{100 * cpu:6.1f} {cpu / base_cpu:8.2f}x {phase.messages:8d}")
-    print("CPU % is of one core, this process only (loop + MAVSDK threads + executor);"
-          " the emulator runs in a child process.")
+        print(
+            f"{phase.name:10} {len(phase.sent):5d} {len(lat):5d} "
+            f"{statistics.median(lat):7.2f} {pct(lat, 0.99):7.2f} {max(lat):7.2f} "
+            f"{100 * cpu:6.1f} {cpu / base_cpu:8.2f}x {phase.messages:8d}"
+        )
+    print(
+        "CPU % is of one core, this process only (loop + MAVSDK threads + executor);"
+        " the emulator runs in a child process."
+    )
 
 
 def main() -> None:
