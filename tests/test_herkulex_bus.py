@@ -408,3 +408,10 @@ async def test_drs_0402_scale_and_i_jog(hil_dir: Path, paper_scenario: Scenario)
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
         port.close()
+
+
+async def test_echoed_request_is_not_a_reply(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        c.emulator.send(Stat(1).to_bytes())  # a request, as a single-wire adapter echoes it
+        assert (await c.bus.read_status(1)).servo_id == 1
+        assert c.bus.echoes == 1 and c.bus.late_replies == 0

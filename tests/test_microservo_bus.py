@@ -321,3 +321,12 @@ async def test_set_address(hil_dir: Path, paper_scenario: Scenario) -> None:
         with pytest.raises(MicroServoTimeout):
             await c.bus.ping(2)
         assert math.isfinite(c.world.joint("wrist_pitch").position)
+
+
+async def test_echoed_requests_are_not_replies(hil_dir: Path, paper_scenario: Scenario) -> None:
+    """A single-wire adapter hears the host's frames: ignored as echoes, not warned about."""
+    async with chain(hil_dir, paper_scenario) as c:
+        c.emulator.send(Frame(1, 0x04, 200).to_bytes())  # a request, as heard back
+        assert (await c.bus.read_state(1)).addr == 1
+        assert c.bus.echoes == 1 and c.bus.late_replies == 0
+        assert [f.note for f in c.rec.raw("rx")].count("echo") == 1

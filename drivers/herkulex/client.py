@@ -228,6 +228,7 @@ class HerkulexBus:
         self._pending: tuple[int, int, asyncio.Future[Packet]] | None = None
         self.timeouts = 0
         self.bytes_in = 0
+        self.echoes = 0
         self.retries_done = 0
         self.late_replies = 0
         self.bad_packets = 0
@@ -290,6 +291,11 @@ class HerkulexBus:
                     pend[2].set_exception(
                         HerkulexReplyError(f"{self.device}: reply from {item.pid} corrupted")
                     )
+                continue
+            if item.cmd < ACK_OFFSET:
+                # a request heard back (single-wire adapter, or another host): not a reply
+                self.echoes += 1
+                self._raw("rx", item.to_bytes(), "echo")
                 continue
             self._raw("rx", item.to_bytes())
             pend = self._pending

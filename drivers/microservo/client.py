@@ -170,6 +170,9 @@ class MicroServoBus:
         self.late_replies = 0
         self.bad_frames = 0
         self.bytes_in = 0
+        self.echoes = 0
+        self.broadcast_guard_s = 0.001
+        """Silence after a broadcast's last byte while the boards execute it (spec §8)."""
 
     # ------------------------------------------------------------------ link
     @property
@@ -221,6 +224,11 @@ class MicroServoBus:
                 pend = self._pending
                 if pend is not None and pend[0] == item.claimed_addr and not pend[2].done():
                     pend[2].set_exception(MicroServoReplyError(f"{self.device}: reply corrupted"))
+                continue
+            if not item.is_reply:
+                # a single-wire adapter hears the host's own frames: not a reply
+                self.echoes += 1
+                self._raw("rx", item.to_bytes(), "echo")
                 continue
             self._raw("rx", item.to_bytes())
             pend = self._pending
@@ -274,6 +282,7 @@ class MicroServoBus:
             except NotConnected as exc:
                 raise MicroServoNotConnected(str(exc)) from exc
             if fut is None:
+                await asyncio.sleep(len(data) * 10 / self.link.baud + self.broadcast_guard_s)
                 return None
             try:
                 async with asyncio.timeout(self.request_timeout_s):
