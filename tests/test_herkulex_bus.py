@@ -415,3 +415,24 @@ async def test_echoed_request_is_not_a_reply(hil_dir: Path, paper_scenario: Scen
         c.emulator.send(Stat(1).to_bytes())  # a request, as a single-wire adapter echoes it
         assert (await c.bus.read_status(1)).servo_id == 1
         assert c.bus.echoes == 1 and c.bus.late_replies == 0
+
+
+async def test_ack_policy_always_acks_jogs_and_reboot_resets_it(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        bus = c.bus
+        await bus.set_ack_policy(1, AckPolicy.ALWAYS)
+        await bus.torque(1, "on")
+        ack = await bus.request(IJog((IJogEntry(1, 600, JogFlag.BLUE, 5),), 1))
+        assert ack is not None and ack.pid == 1
+        await asyncio.sleep(0.15)
+        assert abs(await bus.read_position(1) - 600) <= 3
+        assert (await bus.read_ram(1, Ram.LED_CONTROL, 1)).data == b"\x02"  # blue
+        await bus.reboot(1)  # acknowledged under policy 2; RAM back from EEP
+        assert 1 not in bus.ack_policy
+        assert (await bus.read_ram(1, Ram.ACK_POLICY, 1)).data == bytes((AckPolicy.READS,))
+        st = await bus.read_status(1)
+        assert not st.motor_on and st.status_error == 0
+        assert await bus.write_ram(1, Ram.LED_CONTROL, b"\x01") is None  # policy 1 again
+        assert bus.timeouts == 0

@@ -330,3 +330,18 @@ async def test_echoed_requests_are_not_replies(hil_dir: Path, paper_scenario: Sc
         assert (await c.bus.read_state(1)).addr == 1
         assert c.bus.echoes == 1 and c.bus.late_replies == 0
         assert [f.note for f in c.rec.raw("rx")].count("echo") == 1
+
+
+async def test_stop_holds_where_the_joint_is(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        await c.bus.torque(1, "on")
+        await c.bus.set_goal(1, 1.5, 1.0)
+        await asyncio.sleep(0.3)
+        await c.bus.stop(1)
+        held = (await c.bus.read_state(1)).position
+        assert 0.05 < held < 1.4
+        await asyncio.sleep(0.2)
+        s = await c.bus.read_state(1)
+        assert s.position == pytest.approx(held, abs=0.02) and s.in_position
+        await c.bus.torque(1, "brake")
+        assert (await c.bus.read_state(1)).flags & Status.BRAKE

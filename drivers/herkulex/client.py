@@ -48,9 +48,11 @@ from drivers.herkulex.codec import (
     PacketReader,
     Ram,
     ReadAck,
+    Reboot,
     RegisterRead,
     RegisterWrite,
     Request,
+    Rollback,
     ServoModel,
     SJog,
     SJogEntry,
@@ -352,6 +354,10 @@ class HerkulexBus:
                 raise HerkulexNotConnected(str(exc)) from exc
             if isinstance(request, RegisterWrite) and request.memory == "ram":
                 self._note_policy_write(packet.pid, request)
+            elif isinstance(request, Reboot | Rollback):
+                # RAM is reloaded from EEP: the policy is whatever EEP holds (the default here)
+                for sid in self.joints.values() if packet.pid == BROADCAST_ID else (packet.pid,):
+                    self.ack_policy.pop(sid, None)
             if fut is None:
                 return None
             try:
@@ -521,6 +527,10 @@ class HerkulexBus:
     async def clear_errors(self, servo_id: int) -> None:
         """Clear RAM 48–49 (after an overload, torque stays off until :meth:`torque` 'on')."""
         await self.write_ram(servo_id, Ram.STATUS_ERROR, b"\x00\x00")
+
+    async def reboot(self, servo_id: int) -> None:
+        """REBOOT: RAM reloaded from EEP, torque free, errors cleared (not retried)."""
+        await self.request(Reboot(servo_id))
 
     async def emergency_torque_off(self, repeats: int = 2) -> None:
         """Broadcast torque free, ahead of every queued request (sent ``repeats`` times)."""
