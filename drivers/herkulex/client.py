@@ -48,9 +48,11 @@ from drivers.herkulex.codec import (
     PacketReader,
     Ram,
     ReadAck,
+    Reboot,
     RegisterRead,
     RegisterWrite,
     Request,
+    Rollback,
     ServoModel,
     SJog,
     SJogEntry,
@@ -228,6 +230,7 @@ class HerkulexBus:
         self._pending: tuple[int, int, asyncio.Future[Packet]] | None = None
         self.timeouts = 0
         self.bytes_in = 0
+        self.echoes = 0
         self.retries_done = 0
         self.late_replies = 0
         self.bad_packets = 0
@@ -291,6 +294,11 @@ class HerkulexBus:
                         HerkulexReplyError(f"{self.device}: reply from {item.pid} corrupted")
                     )
                 continue
+            if item.cmd < ACK_OFFSET:
+                # a request heard back (single-wire adapter, or another host): not a reply
+                self.echoes += 1
+                self._raw("rx", item.to_bytes(), "echo")
+                continue
             self._raw("rx", item.to_bytes())
             pend = self._pending
             if pend is not None and (item.pid, item.cmd) == pend[:2] and not pend[2].done():
@@ -346,6 +354,10 @@ class HerkulexBus:
                 raise HerkulexNotConnected(str(exc)) from exc
             if isinstance(request, RegisterWrite) and request.memory == "ram":
                 self._note_policy_write(packet.pid, request)
+            elif isinstance(request, Reboot | Rollback):
+                # RAM is reloaded from EEP: the policy is whatever EEP holds (the default here)
+                for sid in self.joints.values() if packet.pid == BROADCAST_ID else (packet.pid,):
+                    self.ack_policy.pop(sid, None)
             if fut is None:
                 return None
             try:
@@ -515,6 +527,10 @@ class HerkulexBus:
     async def clear_errors(self, servo_id: int) -> None:
         """Clear RAM 48–49 (after an overload, torque stays off until :meth:`torque` 'on')."""
         await self.write_ram(servo_id, Ram.STATUS_ERROR, b"\x00\x00")
+
+    async def reboot(self, servo_id: int) -> None:
+        """REBOOT: RAM reloaded from EEP, torque free, errors cleared (not retried)."""
+        await self.request(Reboot(servo_id))
 
     async def emergency_torque_off(self, repeats: int = 2) -> None:
         """Broadcast torque free, ahead of every queued request (sent ``repeats`` times)."""
