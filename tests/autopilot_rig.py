@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 
@@ -98,3 +99,15 @@ async def produce_setpoints(link: AutopilotLink, target: tuple[float, float, flo
     while loop.time() < end:
         link.set_position_setpoint_ned(*target)
         await asyncio.sleep(1.0 / rate_hz)
+
+
+async def fly_to(link: AutopilotLink, target: tuple[float, float, float], yaw_rad: float,
+                 timeout_s: float, tolerance_m: float = 0.2, rate_hz: float = 20.0) -> None:
+    """A controller streaming one target until the vehicle is there (or the time is up)."""
+    async with asyncio.timeout(timeout_s):
+        while True:
+            link.set_position_setpoint_ned(*target, yaw_rad)
+            here = link.position_ned
+            if here is not None and math.dist(here, target) < tolerance_m:
+                return
+            await asyncio.sleep(1.0 / rate_hz)

@@ -10,7 +10,7 @@ import asyncio
 import math
 
 import pytest
-from autopilot_rig import flying_rig, produce_setpoints, wait_until
+from autopilot_rig import fly_to, flying_rig, produce_setpoints, wait_until
 
 from drivers.autopilot.client import (
     AutopilotNotConnected,
@@ -63,10 +63,8 @@ async def test_flies_offboard_and_lands_on_a_pipe_array(paper_scenario: Scenario
         await link.start_offboard()
         assert rig.px4.main_mode == MainMode.OFFBOARD
         for wp in waypoints:
-            await produce_setpoints(link, (*wp, 0.0), 3.5)
-            pos = link.position_ned
-            assert pos is not None
-            assert math.dist(pos, wp) < 0.3, (pos, wp)
+            await fly_to(link, wp, 0.0, timeout_s=8.0)
+        await produce_setpoints(link, (*above_array, 0.0), 1.0)  # settle over the array
         assert link.setpoints_sent > 50
         assert rig.px4.stats.setpoints > 50
         # The yaw setpoint (0 = North) reached the body: in {E} it faces North.
@@ -101,8 +99,8 @@ async def test_resting_on_the_array_the_base_may_roll_it(paper_scenario: Scenari
         assert v.position_e[0] == pytest.approx(3.7)
         assert v.rpy_rad[2] == pytest.approx(0.05)
         assert v.contact == "array"
-        await wait_until(lambda: rig.link.position is not None
-                         and rig.link.position.north_m > 1.9, 3.0)
+        await wait_until(lambda: rig.link.position is not None  # a sample after the last move
+                         and rig.link.position.east_m > 1.695, 3.0)
         pos = rig.link.position
         assert isinstance(pos, PositionVelocityNed)
         assert (pos.north_m, pos.east_m) == pytest.approx((2.0, 1.7), abs=0.02)
@@ -249,3 +247,50 @@ async def test_total_station_fixes_reach_px4_in_ned(paper_scenario: Scenario,
         await wait_until(lambda: len(rig.px4.external_positions) >= 5, 2.0)
         _, got = rig.px4.external_positions[-1]
         assert got == pytest.approx((1.0, 0.5, -0.2), abs=1e-5)
+
+
+async def test_velocity_setpoints_then_return_to_launch(paper_scenario: Scenario,
+                                                        udp_port: int) -> None:
+    async with flying_rig(paper_scenario, udp_port, params={"RTL_RETURN_ALT": 2.0}) as rig:
+        link, v = rig.link, rig.world.vehicle
+        await link.arm()
+        await link.takeoff(2.0)
+        link.set_velocity_setpoint_ned(0.0, 0.0, 0.0, 0.0)
+        await link.start_offboard()
+        loop = asyncio.get_running_loop()
+        end = loop.time() + 1.5
+        while loop.time() < end:  # 1 m/s East
+            link.set_velocity_setpoint_ned(0.0, 1.0, 0.0, math.pi / 2)
+            await asyncio.sleep(0.05)
+        assert rig.px4.setpoint_log[-1].type_mask == 0x9C7
+        assert v.velocity_e[0] > 0.5 and v.position_e[0] > paper_scenario.home_e[0] + 0.8
+        await link.return_to_launch()
+        assert rig.px4.sub_mode == AutoMode.RTL
+        await wait_until(lambda: link.landed_state == "ON_GROUND", 20.0)
+        assert math.dist(v.position_e[:2], paper_scenario.home_e[:2]) < 0.35
+        assert v.contact == "ground"
+        await wait_until(lambda: not link.armed, 6.0)  # PX4 disarms by itself after landing
+
+
+async def test_link_recovers_when_the_autopilot_reboots(paper_scenario: Scenario,
+                                                        udp_port: int) -> None:
+    """A new PX4 process (new source port, fresh state) behind the same URL."""
+    async with flying_rig(paper_scenario, udp_port) as rig, asyncio.TaskGroup() as tg:
+        link = rig.link
+        rig.px4.faults.update({"link_loss": True})  # the old one goes silent for good
+        await wait_until(lambda: not link.link_ok, 6.0)
+        world = rig.world
+        from drivers.autopilot.emulator import Guidance, Px4Emulator
+        from pipebotd.hil.multirotor import Hexarotor
+        guidance = Guidance()
+        fresh = Px4Emulator(("127.0.0.1", udp_port), Hexarotor(world, guidance), guidance,
+                            heartbeat_hz=5.0)
+        task = tg.create_task(fresh.run())
+        try:
+            await wait_until(lambda: link.link_ok, 8.0)
+            await wait_until(lambda: fresh.intervals_s[245] == pytest.approx(0.2), 3.0)
+            await link.arm()
+            assert fresh.armed and not rig.px4.armed
+            await link.disarm()
+        finally:
+            task.cancel()

@@ -319,6 +319,11 @@ class AutopilotLink:
             except MavsdkError as exc:
                 self._event("connect_failed", f"{self.url}: {exc}", "error")
                 await asyncio.sleep(self.connect_timeout_s)
+            except ExceptionGroup as group:
+                # A stream or the streamer died: a decision, not a silent death. Reconnect.
+                self._event("link_crashed", f"restarting the link: {group.exceptions!r}", "error")
+                log.error("autopilot link crashed", exc_info=group)
+                await asyncio.sleep(1.0)
             finally:
                 if self._connected:
                     self._connected = False
@@ -352,7 +357,6 @@ class AutopilotLink:
                 ("battery", tel.subscribe_battery, self._on_battery),
                 ("health", tel.subscribe_health, self._on_health),
                 ("status_text", tel.subscribe_status_text, self._on_status_text),
-                ("link", system.is_connected_state, self._on_connected),
             ]
             if self.record_mavlink:
                 direct = MavlinkDirectAsync(system)
@@ -360,6 +364,7 @@ class AutopilotLink:
                                 self._on_mavlink))
             for name, subscribe, handler in streams:
                 tg.create_task(self._stream(subscribe, handler), name=f"autopilot-{name}")
+            tg.create_task(self._connection_monitor(system), name="autopilot-link")
             tg.create_task(self._setpoint_streamer(), name="autopilot-setpoints")
 
     async def _stream(self, subscribe: Callable[[], AsyncIterator[Any]],
@@ -419,8 +424,25 @@ class AutopilotLink:
         self.publish(f"{DEVICE}/mavlink", MavlinkRecord(
             time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json))
 
-    def _on_connected(self, connected: bool) -> None:
-        self._set_connected(bool(connected))
+    async def _connection_monitor(self, system: Any) -> None:
+        """Link loss and recovery; a rebooted PX4 forgot our message rates, so ask again."""
+        gen = system.is_connected_state()
+        try:
+            async for connected in gen:
+                was = self._connected
+                self._set_connected(bool(connected))
+                if connected and not was and self._telemetry is not None:
+                    tel = self._telemetry
+                    try:
+                        await self._call("set_rate_landed_state",
+                                         lambda: tel.set_rate_landed_state(
+                                             self.landed_state_rate_hz))
+                    except AutopilotError as exc:
+                        self._event("rate_request_failed", str(exc), "warning")
+                async with self._changed:
+                    self._changed.notify_all()
+        finally:
+            await gen.aclose()
 
     def _set_connected(self, connected: bool) -> None:
         if connected == self._connected:
@@ -466,7 +488,8 @@ class AutopilotLink:
         if self.pilot_in_control:
             raise PilotInControl(f"{command}: the safety pilot has control")
 
-    async def _call(self, command: str, make: Callable[[], Awaitable[T]], args: str = "") -> T:
+    async def _call(self, command: str, make: Callable[[], Awaitable[T]], args: str = "",
+                    quiet: bool = False) -> T:
         """One MAVSDK request with a timeout, its result recorded by name."""
         t0 = time.monotonic()
         result = "SUCCESS"
@@ -486,7 +509,8 @@ class AutopilotLink:
             record = CommandRecord(time.monotonic_ns(), command, args, result,
                                    time.monotonic() - t0)
             self.publish(f"{DEVICE}/command", record)
-            log.info("autopilot %s(%s) → %s in %.3f s", command, args, result, record.duration_s)
+            log.log(logging.DEBUG if quiet and result == "SUCCESS" else logging.INFO,
+                    "autopilot %s(%s) → %s in %.3f s", command, args, result, record.duration_s)
 
     async def _wait_for(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
         try:
@@ -683,6 +707,6 @@ class AutopilotLink:
         mocap = self._mocap
         await self._call("set_vision_position_estimate",
                          lambda: mocap.set_vision_position_estimate(estimate),
-                         f"{north_m:.3f},{east_m:.3f},{down_m:.3f}")
+                         f"{north_m:.3f},{east_m:.3f},{down_m:.3f}", quiet=True)
         self.publish(f"{DEVICE}/external_position", ExternalPositionRecord(
             time.monotonic_ns(), north_m, east_m, down_m, variance_m2))

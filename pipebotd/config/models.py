@@ -98,6 +98,10 @@ class Autopilot(Section):
     takeoff_altitude_m: Positive = 2.0
     command_timeout_s: Positive = 5.0
     forward_fixes_as_mocap: bool = True
+    landed_state_rate_hz: Annotated[float, Field(gt=0, le=50)] = 5.0
+    """EXTENDED_SYS_STATE rate asked for after Action is created (Action sets it to 1 Hz)."""
+    record_mavlink: bool = True
+    """Record every incoming MAVLink message through mavsdk's mavlink_direct plugin."""
 
 
 class BaseControl(Section):
