@@ -343,9 +343,10 @@ class AutopilotLink:
         tel = self._telemetry
         self._set_connected(True)
         self._event("connected", f"autopilot on {self.url}")
-        # Action sets EXTENDED_SYS_STATE to 1 Hz when created: ask again afterwards.
-        await self._call("set_rate_landed_state",
-                         lambda: tel.set_rate_landed_state(self.landed_state_rate_hz))
+        try:
+            await self._request_rates()
+        except AutopilotError as exc:  # the rates come again with the next recovery
+            self._event("rate_request_failed", str(exc), "warning")
         async with asyncio.TaskGroup() as tg:
             streams: list[tuple[str, Callable[[], AsyncIterator[Any]],
                                 Callable[[Any], None]]] = [
@@ -424,6 +425,13 @@ class AutopilotLink:
         self.publish(f"{DEVICE}/mavlink", MavlinkRecord(
             time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json))
 
+    async def _request_rates(self) -> None:
+        # Action sets EXTENDED_SYS_STATE to 1 Hz when created: ask again afterwards.
+        tel = self._telemetry
+        if tel is not None:
+            await self._call("set_rate_landed_state",
+                             lambda: tel.set_rate_landed_state(self.landed_state_rate_hz))
+
     async def _connection_monitor(self, system: Any) -> None:
         """Link loss and recovery; a rebooted PX4 forgot our message rates, so ask again."""
         gen = system.is_connected_state()
@@ -431,12 +439,9 @@ class AutopilotLink:
             async for connected in gen:
                 was = self._connected
                 self._set_connected(bool(connected))
-                if connected and not was and self._telemetry is not None:
-                    tel = self._telemetry
+                if connected and not was:
                     try:
-                        await self._call("set_rate_landed_state",
-                                         lambda: tel.set_rate_landed_state(
-                                             self.landed_state_rate_hz))
+                        await self._request_rates()
                     except AutopilotError as exc:
                         self._event("rate_request_failed", str(exc), "warning")
                 async with self._changed:
