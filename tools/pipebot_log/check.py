@@ -1,0 +1,358 @@
+"""``pipebot-log check``: is this recording whole and true to its schemas?
+
+One pass over the file, record by record, keeping each record's byte offset so
+a problem can be named where it is:
+
+- the file starts with the MCAP magic and a header, and ends with a footer and the magic
+  (a killed daemon's file does not: it is reported as unfinished);
+- every chunk decompresses and matches its CRC (chunk number, offset, log-time span);
+- the data-section and summary CRCs, where the writer stored them;
+- every channel has a schema (a channel with schema id 0, or an unknown one, is named);
+- every JSON message parses and is valid against its channel's JSON schema
+  (the first failures per channel are shown with the failing field);
+- the summary's statistics and chunk indexes agree with what the file holds.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+import zlib
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import IO, Any
+
+import jsonschema
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, ChunkIndex, Footer, Message, Schema, Statistics
+
+MAGIC = b"\x89MCAP0\r\n"
+EXAMPLES_PER_CHANNEL = 3
+
+
+@dataclass
+class CheckReport:
+    path: str
+    problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    records: int = 0
+    chunks: int = 0
+    bad_chunks: int = 0
+    messages: int = 0
+    invalid_messages: int = 0
+    channels: int = 0
+    schemas: int = 0
+    finished: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def lines(self) -> list[str]:
+        head = "OK" if self.ok else f"FAILED ({len(self.problems)} problem(s))"
+        out = [
+            f"{self.path}: {head}",
+            f"  {self.messages} messages in {self.chunks} chunks, {self.channels} channels, "
+            f"{self.schemas} schemas; {self.invalid_messages} invalid messages, "
+            f"{self.bad_chunks} bad chunks",
+        ]
+        out.extend(f"  problem: {p}" for p in self.problems)
+        out.extend(f"  note: {n}" for n in self.notes)
+        return out
+
+
+def _t(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9, UTC).strftime("%H:%M:%S.%f")[:-3]
+
+
+class _Checker:
+    def __init__(self, path: Path, max_examples: int) -> None:
+        self.path = path
+        self.report = CheckReport(str(path))
+        self.max_examples = max_examples
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.validators: dict[int, Any] = {}
+        self.bad_schema: dict[int, str] = {}
+        self.counts: Counter[int] = Counter()
+        self.invalid: Counter[int] = Counter()
+        self.unknown_channel: Counter[int] = Counter()
+        self.chunk_offsets: set[int] = set()
+        self.chunk_indexes: list[ChunkIndex] = []
+        self.statistics: Statistics | None = None
+        self.crc = 0
+        self.dctx = zstandard.ZstdDecompressor()
+
+    def problem(self, text: str) -> None:
+        self.report.problems.append(text)
+
+    # -- records ---------------------------------------------------------------------------
+    def run(self) -> CheckReport:
+        size = self.path.stat().st_size
+        with open(self.path, "rb") as f:
+            magic = f.read(8)
+            if magic != MAGIC:
+                self.problem(f"not an MCAP file: the first 8 bytes are {magic!r}")
+                return self.report
+            self.crc = zlib.crc32(magic)
+            self._walk(f, size)
+        self._finish()
+        return self.report
+
+    def _walk(self, f: IO[bytes], size: int) -> None:
+        offset = 8
+        first = True
+        while True:
+            head = f.read(9)
+            if not head:
+                self.problem(
+                    f"the file ends at byte {offset} without a footer: the recording was not "
+                    "finished (killed daemon?) — `pipebot-log recover` salvages its whole chunks"
+                )
+                return
+            if len(head) < 9:
+                self.problem(f"truncated record header at offset {offset} (file cut off)")
+                return
+            opcode, length = struct.unpack("<BQ", head)
+            if length > size - offset - 9:
+                self.problem(
+                    f"record at offset {offset} (opcode 0x{opcode:02x}) claims {length} bytes but "
+                    f"only {size - offset - 9} remain: the file is cut off there (not finished)"
+                )
+                return
+            body = f.read(length)
+            self.report.records += 1
+            if first and opcode != Opcode.HEADER:
+                self.problem(f"the first record (offset 8) is opcode 0x{opcode:02x}, not a header")
+            first = False
+            if opcode == Opcode.DATA_END:
+                (stored,) = struct.unpack("<I", body[:4]) if len(body) >= 4 else (0,)
+                if stored and stored != self.crc:
+                    self.problem(
+                        f"data section CRC mismatch: stored 0x{stored:08x}, computed 0x{self.crc:08x}"
+                    )
+            else:
+                self.crc = zlib.crc32(head, self.crc)
+                self.crc = zlib.crc32(body, self.crc)
+            try:
+                self._record(opcode, body, offset)
+            except (struct.error, ValueError, UnicodeDecodeError, EOFError) as exc:
+                self.problem(f"record at offset {offset} (opcode 0x{opcode:02x}) is malformed: {exc}")
+            if opcode == Opcode.FOOTER:
+                footer = Footer.read(ReadDataStream(io.BytesIO(body)))
+                self._check_footer(f, footer, offset)
+                tail = f.read(8)
+                if tail != MAGIC:
+                    self.problem(f"no closing magic after the footer at offset {offset}")
+                self.report.finished = True
+                return
+            offset += 9 + length
+
+    def _record(self, opcode: int, body: bytes, offset: int) -> None:
+        stream = ReadDataStream(io.BytesIO(body))
+        if opcode == Opcode.CHUNK:
+            self._chunk(Chunk.read(stream), offset)
+        elif opcode == Opcode.SCHEMA:
+            self._schema(Schema.read(stream))
+        elif opcode == Opcode.CHANNEL:
+            self._channel(Channel.read(stream))
+        elif opcode == Opcode.MESSAGE:
+            self._message(Message.read(stream, len(body)), f"offset {offset}")
+        elif opcode == Opcode.CHUNK_INDEX:
+            self.chunk_indexes.append(ChunkIndex.read(stream))
+        elif opcode == Opcode.STATISTICS:
+            self.statistics = Statistics.read(stream)
+
+    def _chunk(self, chunk: Chunk, offset: int) -> None:
+        self.report.chunks += 1
+        n = self.report.chunks
+        self.chunk_offsets.add(offset)
+        where = (
+            f"chunk #{n} at offset {offset} (log time {_t(chunk.message_start_time)}–"
+            f"{_t(chunk.message_end_time)} UTC, {len(chunk.data)} bytes {chunk.compression or 'raw'})"
+        )
+        try:
+            if chunk.compression == "zstd":
+                data = self.dctx.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            elif chunk.compression == "":
+                data = chunk.data
+            else:
+                self.problem(f"{where}: compression {chunk.compression!r} is not supported here")
+                self.report.bad_chunks += 1
+                return
+        except zstandard.ZstdError as exc:
+            self.problem(f"{where}: zstd decompression failed ({exc}): the chunk is corrupted")
+            self.report.bad_chunks += 1
+            return
+        if len(data) != chunk.uncompressed_size:
+            self.problem(
+                f"{where}: decompressed to {len(data)} bytes, the chunk says {chunk.uncompressed_size}"
+            )
+            self.report.bad_chunks += 1
+            return
+        if chunk.uncompressed_crc:
+            crc = zlib.crc32(data)
+            if crc != chunk.uncompressed_crc:
+                self.problem(
+                    f"{where}: CRC mismatch: stored 0x{chunk.uncompressed_crc:08x}, "
+                    f"computed 0x{crc:08x}: the chunk is corrupted"
+                )
+                self.report.bad_chunks += 1
+                return
+        else:
+            self.report.notes.append(f"{where}: no CRC stored")
+        pos = 0
+        end = len(data)
+        while pos < end:
+            if end - pos < 9:
+                self.problem(f"{where}: {end - pos} stray bytes at its end")
+                return
+            opcode, length = struct.unpack_from("<BQ", data, pos)
+            body = data[pos + 9 : pos + 9 + length]
+            if len(body) < length:
+                self.problem(f"{where}: inner record at +{pos} overruns the chunk")
+                return
+            stream = ReadDataStream(io.BytesIO(body))
+            try:
+                if opcode == Opcode.MESSAGE:
+                    self._message(Message.read(stream, length), f"{where}, +{pos}")
+                elif opcode == Opcode.CHANNEL:
+                    self._channel(Channel.read(stream))
+                elif opcode == Opcode.SCHEMA:
+                    self._schema(Schema.read(stream))
+            except (struct.error, ValueError, UnicodeDecodeError, EOFError) as exc:
+                self.problem(f"{where}: inner record at +{pos} (opcode 0x{opcode:02x}) is malformed: {exc}")
+                return
+            pos += 9 + length
+
+    def _schema(self, schema: Schema) -> None:
+        if schema.id in self.schemas:
+            return
+        self.schemas[schema.id] = schema
+        if schema.encoding == "jsonschema":
+            try:
+                doc = json.loads(schema.data)
+                cls = jsonschema.validators.validator_for(doc)
+                cls.check_schema(doc)
+                self.validators[schema.id] = cls(doc)
+            except (ValueError, jsonschema.exceptions.SchemaError) as exc:
+                self.bad_schema[schema.id] = str(exc).splitlines()[0]
+                self.problem(f"schema {schema.id} {schema.name!r} is not a valid JSON schema: {exc}")
+
+    def _channel(self, channel: Channel) -> None:
+        if channel.id not in self.channels:
+            self.channels[channel.id] = channel
+
+    def _message(self, message: Message, where: str) -> None:
+        self.report.messages += 1
+        cid = message.channel_id
+        self.counts[cid] += 1
+        ch = self.channels.get(cid)
+        if ch is None:
+            self.unknown_channel[cid] += 1
+            return
+        if ch.message_encoding != "json":
+            return
+        validator = self.validators.get(ch.schema_id)
+        try:
+            body = json.loads(message.data)
+        except ValueError as exc:
+            self._invalid(ch, message, where, f"not JSON: {exc}")
+            return
+        if validator is None:
+            return
+        error = next(iter(validator.iter_errors(body)), None)
+        if error is not None:
+            path = "/".join(str(p) for p in error.absolute_path) or "(top level)"
+            self._invalid(ch, message, where, f"at {path}: {error.message}")
+
+    def _invalid(self, ch: Channel, message: Message, where: str, why: str) -> None:
+        self.report.invalid_messages += 1
+        self.invalid[ch.id] += 1
+        if self.invalid[ch.id] <= self.max_examples:
+            schema = self.schemas.get(ch.schema_id)
+            name = schema.name if schema else "?"
+            self.problem(
+                f"message on {ch.topic!r} at {_t(message.log_time)} UTC (seq {message.sequence}, "
+                f"{where}) fails its schema {name}: {why}"
+            )
+
+    def _check_footer(self, f: IO[bytes], footer: Footer, offset: int) -> None:
+        if footer.summary_start == 0:
+            self.problem("the footer says the file has no summary section (no indexes)")
+            return
+        if footer.summary_crc:
+            here = f.tell()
+            f.seek(footer.summary_start)
+            summary = f.read(offset - footer.summary_start)
+            f.seek(here)
+            crc = zlib.crc32(summary)
+            crc = zlib.crc32(
+                struct.pack(
+                    "<BQQQ", Opcode.FOOTER, 20, footer.summary_start, footer.summary_offset_start
+                ),
+                crc,
+            )
+            if crc != footer.summary_crc:
+                self.problem(
+                    f"summary CRC mismatch: stored 0x{footer.summary_crc:08x}, computed 0x{crc:08x} "
+                    f"(summary at offset {footer.summary_start})"
+                )
+
+    # -- the whole file ------------------------------------------------------------------------
+    def _finish(self) -> None:
+        r = self.report
+        r.channels = len(self.channels)
+        r.schemas = len(self.schemas)
+        for ch in sorted(self.channels.values(), key=lambda c: c.id):
+            if ch.schema_id == 0:
+                self.problem(f"channel {ch.id} {ch.topic!r} has no schema (schema id 0)")
+            elif ch.schema_id not in self.schemas:
+                self.problem(
+                    f"channel {ch.id} {ch.topic!r} refers to schema id {ch.schema_id}, "
+                    "which is not in the file"
+                )
+            else:
+                sch = self.schemas[ch.schema_id]
+                if ch.message_encoding == "json" and sch.encoding != "jsonschema":
+                    self.problem(
+                        f"channel {ch.id} {ch.topic!r} carries JSON but its schema "
+                        f"{sch.name!r} is encoded as {sch.encoding!r}, not jsonschema"
+                    )
+            extra = self.invalid[ch.id] - self.max_examples
+            if extra > 0:
+                self.problem(f"… and {extra} more invalid messages on {ch.topic!r}")
+        for cid, n in sorted(self.unknown_channel.items()):
+            self.problem(f"{n} message(s) on channel id {cid}, which the file never defines")
+        if not r.finished:
+            return
+        if self.statistics is None:
+            self.problem("the summary has no statistics record")
+        else:
+            st = self.statistics
+            if r.bad_chunks == 0 and st.message_count != r.messages:
+                self.problem(
+                    f"the statistics count {st.message_count} messages, the file holds {r.messages}"
+                )
+            for cid, n in st.channel_message_counts.items():
+                if r.bad_chunks == 0 and self.counts.get(cid, 0) != n:
+                    topic = self.channels[cid].topic if cid in self.channels else f"id {cid}"
+                    self.problem(
+                        f"the statistics count {n} messages on {topic}, the file holds "
+                        f"{self.counts.get(cid, 0)}"
+                    )
+        missing = [ci.chunk_start_offset for ci in self.chunk_indexes]
+        missing = [o for o in missing if o not in self.chunk_offsets]
+        if missing:
+            self.problem(f"{len(missing)} chunk index(es) point at no chunk (offsets {missing[:5]})")
+        if len(self.chunk_indexes) != r.chunks:
+            self.problem(f"{r.chunks} chunks in the file but {len(self.chunk_indexes)} chunk indexes")
+
+
+def check(path: Path, max_examples: int = EXAMPLES_PER_CHANNEL) -> CheckReport:
+    return _Checker(path, max_examples).run()

@@ -1,0 +1,193 @@
+"""``pipebot-log info``: the run at a glance, from the summary and the indexes.
+
+Counts, time range and channels come from the summary section; phases, defects,
+faults, drops and the run summary from their own topics' messages, read through
+the chunk indexes (only the chunks that hold those topics are decompressed), so
+the answer does not depend on the size of the file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from pipebot_log.reading import Recording, fmt_duration
+
+PHASE_TOPIC = "mission/phase"
+DEFECT_TOPIC = "mission/defect"
+FAULT_TOPIC = "mission/fault"
+SUMMARY_TOPIC = "mission/summary"
+DROPS_TOPIC = "bus/drops"
+
+
+@dataclass
+class PhaseRow:
+    index: int
+    name: str
+    kind: str
+    start_s: float
+    """Since the start of the recording."""
+    duration_s: float | None
+    state: str
+
+
+@dataclass
+class InfoReport:
+    path: str
+    size_bytes: int
+    finished: bool
+    software: str = ""
+    version: str = ""
+    config_digest: str = ""
+    scenario: str = ""
+    started_utc: str = ""
+    start_ns: int | None = None
+    end_ns: int | None = None
+    messages: int = 0
+    chunks: int = 0
+    topics: dict[str, int] = field(default_factory=dict)
+    schemas: dict[str, str] = field(default_factory=dict)
+    phases: list[PhaseRow] = field(default_factory=list)
+    defects: list[dict[str, Any]] = field(default_factory=list)
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    drops_total: int | None = None
+    drops_per_topic: dict[str, int] = field(default_factory=dict)
+    run_summary: dict[str, Any] | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["duration_s"] = self.duration_s
+        return json.dumps(d, indent=2)
+
+    def lines(self) -> list[str]:
+        out = [f"file:      {self.path} ({self.size_bytes / 1e6:.1f} MB)"]
+        if not self.finished:
+            out.append("status:    NOT FINISHED (no summary/index) — see `pipebot-log recover`")
+        sw = self.software or "unknown software"
+        out.append(f"software:  {sw} {self.version or '?'}  config digest {self.config_digest or '?'}")
+        if self.scenario:
+            out.append(f"scenario:  {self.scenario}")
+        if self.start_ns is not None:
+            t0 = datetime.fromtimestamp(self.start_ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S")
+            out.append(f"duration:  {fmt_duration(self.duration_s)} from {t0} UTC")
+        out.append(
+            f"messages:  {self.messages} on {len(self.topics)} topics in {self.chunks} chunks"
+        )
+        if self.run_summary is not None:
+            s = self.run_summary
+            out.append(
+                f"result:    {'success' if s.get('success') else 'FAILED'} — {s.get('reason', '')}; "
+                f"flown {s.get('distance_flown_m', 0):.1f} m, rolled {s.get('distance_rolled_m', 0):.1f} m, "
+                f"energy {s.get('energy_j', 0):.0f} J"
+            )
+        if self.phases:
+            out.append(f"phases ({len(self.phases)}):")
+            out.append(f"  {'#':>3}  {'start':>9}  {'duration':>9}  {'kind':<8} {'state':<8} name")
+            for p in self.phases:
+                dur = "-" if p.duration_s is None else f"{p.duration_s:.1f} s"
+                out.append(
+                    f"  {p.index:>3}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} {p.name}"
+                )
+        else:
+            out.append(f"phases:    none (no {PHASE_TOPIC} messages)")
+        if self.drops_total is None:
+            out.append(f"drops:     no {DROPS_TOPIC} report")
+        else:
+            per = ", ".join(f"{k} {v}" for k, v in sorted(self.drops_per_topic.items()))
+            out.append(f"drops:     {self.drops_total}" + (f" ({per})" if per else ""))
+        if self.faults:
+            out.append(f"faults ({len(self.faults)}):")
+            for f in self.faults:
+                out.append(
+                    f"  {f['t_s']:>7.1f} s  {f.get('kind')} in phase {f.get('phase')} -> "
+                    f"{f.get('safe_state')}  {f.get('detail', '')}".rstrip()
+                )
+        else:
+            out.append("faults:    none")
+        if self.defects:
+            out.append(f"defects ({len(self.defects)}):")
+            for d in self.defects:
+                x, y, z = d.get("position_e", (0, 0, 0))
+                out.append(
+                    f"  {d['t_s']:>7.1f} s  {d.get('kind')} {d.get('size_m', 0) * 1000:.0f} mm on "
+                    f"{d.get('array')} pipe {d.get('pipe')} at E ({x:.2f}, {y:.2f}, {z:.2f}) "
+                    f"[{d.get('inspection_point')}]"
+                )
+        else:
+            out.append("defects:   none")
+        out.append("topics:")
+        dur = self.duration_s
+        for topic in sorted(self.topics):
+            n = self.topics[topic]
+            rate = f"{n / dur:8.1f} Hz" if dur > 0 else " " * 11
+            out.append(f"  {topic:<28} {n:>9} {rate}  {self.schemas.get(topic, '')}")
+        out.extend(f"warning: {w}" for w in self.warnings)
+        return out
+
+
+def _phases(rec: Recording, t0: int) -> list[PhaseRow]:
+    rows: list[PhaseRow] = []
+    open_rows: dict[int, PhaseRow] = {}
+    for m in rec.messages([PHASE_TOPIC]):
+        b = m.body
+        idx = int(b.get("index", -1))
+        t_s = (m.log_time_ns - t0) / 1e9
+        if b.get("state") == "started":
+            row = PhaseRow(idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, "running")
+            rows.append(row)
+            open_rows[idx] = row
+        else:
+            row_or_none = open_rows.pop(idx, None)
+            if row_or_none is None:  # an end without a start (the start was cut off)
+                row_or_none = PhaseRow(idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, "")
+                rows.append(row_or_none)
+            else:
+                row_or_none.duration_s = t_s - row_or_none.start_s
+            row_or_none.state = str(b.get("state", ""))
+    return rows
+
+
+def info(path: Path) -> InfoReport:
+    with Recording.open(path) as rec:
+        report = InfoReport(str(path), path.stat().st_size, rec.summary is not None)
+        meta = rec.metadata().get("pipebotd", {})
+        report.software = meta.get("software", "")
+        report.version = meta.get("version", "")
+        report.config_digest = meta.get("config_digest", "")
+        report.scenario = meta.get("scenario_name", "")
+        report.started_utc = meta.get("started_utc", "")
+        rng = rec.time_range_ns()
+        if rng is not None:
+            report.start_ns, report.end_ns = rng
+        report.topics = rec.topic_counts()
+        report.schemas = rec.schema_names()
+        report.messages = sum(report.topics.values())
+        if rec.summary is not None:
+            report.chunks = len(rec.summary.chunk_indexes)
+        t0 = report.start_ns or 0
+        report.phases = _phases(rec, t0)
+        for m in rec.messages([DEFECT_TOPIC, FAULT_TOPIC]):
+            entry = dict(m.body)
+            entry["t_s"] = (m.log_time_ns - t0) / 1e9
+            (report.defects if m.topic == DEFECT_TOPIC else report.faults).append(entry)
+        drops = rec.last(DROPS_TOPIC)
+        if drops is not None:
+            report.drops_total = int(drops.body.get("total", 0))
+            report.drops_per_topic = dict(drops.body.get("per_topic", {}))
+        summary = rec.last(SUMMARY_TOPIC)
+        if summary is not None:
+            report.run_summary = summary.body
+            if report.drops_total is None:
+                report.drops_total = int(summary.body.get("drops", 0))
+        report.warnings = list(rec.warnings)
+    return report
