@@ -106,13 +106,15 @@ class BenchReport:
             for tr in rows:
                 name = f"{tr.segment}@{tr.inspection_point or '-'}"
                 out.append(
-                    f"  {name:<22} {tr.samples:>6} {tr.amplitude_m * 1000:>7.0f} {tr.t_max_s:>6.1f} "
+                    f"  {name:<22} {tr.samples:>6} {tr.amplitude_m * 1000:>7.0f} "
+                    f"{tr.t_max_s:>6.1f} "
                     f"{tr.at_m * 1000:>8.1f} {tr.mean_m * 1000:>9.1f} {tr.max_m * 1000:>8.1f} "
                     f"{self.rho_at(tr):>7.3f}"
                 )
             if overall is not None and len(rows) > 1:
                 out.append(
-                    f"  {'all':<22} {overall.samples:>6} {'':>7} {'':>6} {overall.at_m * 1000:>8.1f} "
+                    f"  {'all':<22} {overall.samples:>6} {'':>7} {'':>6} "
+                    f"{overall.at_m * 1000:>8.1f} "
                     f"{overall.mean_m * 1000:>9.1f} {overall.max_m * 1000:>8.1f} "
                     f"{self.rho_at(overall):>7.3f}"
                 )
@@ -164,7 +166,12 @@ def bench(path: Path) -> BenchReport:
             t_s = float(b.get("t_s", 0.0))
             ip = b.get("inspection_point")
             # a new trajectory when the segment or point changes or its clock restarts
-            if current is None or current.segment != seg or current.inspection_point != ip or t_s < last_t:
+            if (
+                current is None
+                or current.segment != seg
+                or current.inspection_point != ip
+                or t_s < last_t
+            ):
                 current = Trajectory(seg, ip)
                 trajectories.append(current)
             last_t = t_s

@@ -134,7 +134,8 @@ class _Checker:
                 (stored,) = struct.unpack("<I", body[:4]) if len(body) >= 4 else (0,)
                 if stored and stored != self.crc:
                     self.problem(
-                        f"data section CRC mismatch: stored 0x{stored:08x}, computed 0x{self.crc:08x}"
+                        f"data section CRC mismatch: stored 0x{stored:08x}, "
+                        f"computed 0x{self.crc:08x}"
                     )
             else:
                 self.crc = zlib.crc32(head, self.crc)
@@ -142,7 +143,9 @@ class _Checker:
             try:
                 self._record(opcode, body, offset)
             except (struct.error, ValueError, UnicodeDecodeError, EOFError) as exc:
-                self.problem(f"record at offset {offset} (opcode 0x{opcode:02x}) is malformed: {exc}")
+                self.problem(
+                    f"record at offset {offset} (opcode 0x{opcode:02x}) is malformed: {exc}"
+                )
             if opcode == Opcode.FOOTER:
                 footer = Footer.read(ReadDataStream(io.BytesIO(body)))
                 self._check_footer(f, footer, offset)
@@ -174,7 +177,8 @@ class _Checker:
         self.chunk_offsets.add(offset)
         where = (
             f"chunk #{n} at offset {offset} (log time {_t(chunk.message_start_time)}–"
-            f"{_t(chunk.message_end_time)} UTC, {len(chunk.data)} bytes {chunk.compression or 'raw'})"
+            f"{_t(chunk.message_end_time)} UTC, {len(chunk.data)} bytes "
+            f"{chunk.compression or 'raw'})"
         )
         try:
             if chunk.compression == "zstd":
@@ -191,7 +195,8 @@ class _Checker:
             return
         if len(data) != chunk.uncompressed_size:
             self.problem(
-                f"{where}: decompressed to {len(data)} bytes, the chunk says {chunk.uncompressed_size}"
+                f"{where}: decompressed to {len(data)} bytes, "
+                f"the chunk says {chunk.uncompressed_size}"
             )
             self.report.bad_chunks += 1
             return
@@ -226,7 +231,9 @@ class _Checker:
                 elif opcode == Opcode.SCHEMA:
                     self._schema(Schema.read(stream))
             except (struct.error, ValueError, UnicodeDecodeError, EOFError) as exc:
-                self.problem(f"{where}: inner record at +{pos} (opcode 0x{opcode:02x}) is malformed: {exc}")
+                self.problem(
+                    f"{where}: inner record at +{pos} (opcode 0x{opcode:02x}) is malformed: {exc}"
+                )
                 return
             pos += 9 + length
 
@@ -242,7 +249,9 @@ class _Checker:
                 self.validators[schema.id] = cls(doc)
             except (ValueError, jsonschema.exceptions.SchemaError) as exc:
                 self.bad_schema[schema.id] = str(exc).splitlines()[0]
-                self.problem(f"schema {schema.id} {schema.name!r} is not a valid JSON schema: {exc}")
+                self.problem(
+                    f"schema {schema.id} {schema.name!r} is not a valid JSON schema: {exc}"
+                )
 
     def _channel(self, channel: Channel) -> None:
         if channel.id not in self.channels:
@@ -300,7 +309,8 @@ class _Checker:
             )
             if crc != footer.summary_crc:
                 self.problem(
-                    f"summary CRC mismatch: stored 0x{footer.summary_crc:08x}, computed 0x{crc:08x} "
+                    f"summary CRC mismatch: stored 0x{footer.summary_crc:08x}, "
+                    f"computed 0x{crc:08x} "
                     f"(summary at offset {footer.summary_start})"
                 )
 
@@ -349,9 +359,13 @@ class _Checker:
         missing = [ci.chunk_start_offset for ci in self.chunk_indexes]
         missing = [o for o in missing if o not in self.chunk_offsets]
         if missing:
-            self.problem(f"{len(missing)} chunk index(es) point at no chunk (offsets {missing[:5]})")
+            self.problem(
+                f"{len(missing)} chunk index(es) point at no chunk (offsets {missing[:5]})"
+            )
         if len(self.chunk_indexes) != r.chunks:
-            self.problem(f"{r.chunks} chunks in the file but {len(self.chunk_indexes)} chunk indexes")
+            self.problem(
+                f"{r.chunks} chunks in the file but {len(self.chunk_indexes)} chunk indexes"
+            )
 
 
 def check(path: Path, max_examples: int = EXAMPLES_PER_CHANNEL) -> CheckReport:

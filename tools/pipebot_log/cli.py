@@ -4,7 +4,7 @@
   pipebot-log plot FILE --out DIR [--only NAME...] the figures of §V as PNG files
   pipebot-log export FILE --topic T [--format csv|jsonl] [--out FILE]
   pipebot-log check FILE                           integrity: CRCs, schemas, every message valid
-  pipebot-log bench FILE                           arm benchmarks AT, ρ_AT (Table 4), lift load (Table 5)
+  pipebot-log bench FILE                           arm benchmarks: AT, ρ_AT (Table 4), lift load
   pipebot-log recover FILE [--out FILE]            make a killed recording readable again
 
 Exit codes: 0 ok, 1 check found problems, 2 the file could not be read or the usage was wrong.
@@ -57,7 +57,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         return 2
     unknown = [n for n in args.only or [] if n not in FIGURES]
     if unknown:
-        print(f"pipebot-log plot: unknown figure(s) {unknown}; known: {list(FIGURES)}", file=sys.stderr)
+        print(
+            f"pipebot-log plot: unknown figure(s) {unknown}; known: {list(FIGURES)}",
+            file=sys.stderr,
+        )
         return 2
     result = plot(args.file, args.out, only=args.only, max_points=args.max_points)
     print("\n".join(result.lines()))
@@ -99,7 +102,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="pipebot-log", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="pipebot-log",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -111,10 +116,18 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="PNG figures of §V (Fig. 14, 27/29, 28, 31, loop lag)")
     pl.add_argument("file", type=Path)
     pl.add_argument("--out", type=Path, required=True, help="directory for the PNG files")
-    pl.add_argument("--only", nargs="+", default=None,
-                    help="figures to draw: path pose end_effector base_path loop_lag")
-    pl.add_argument("--max-points", type=int, default=20_000,
-                    help="points kept per time series (evenly thinned beyond; default 20000)")
+    pl.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        help="figures to draw: path pose end_effector base_path loop_lag",
+    )
+    pl.add_argument(
+        "--max-points",
+        type=int,
+        default=20_000,
+        help="points kept per time series (evenly thinned beyond; default 20000)",
+    )
     pl.set_defaults(func=_cmd_plot)
 
     e = sub.add_parser("export", help="one topic out as CSV (flattened) or JSON lines")
@@ -126,11 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check", help="integrity: readable, chunk CRCs, schemas, valid messages")
     c.add_argument("file", type=Path)
-    c.add_argument("--max-examples", type=int, default=3,
-                   help="invalid messages shown per channel (default 3)")
+    c.add_argument(
+        "--max-examples", type=int, default=3, help="invalid messages shown per channel (default 3)"
+    )
     c.set_defaults(func=_cmd_check)
 
-    b = sub.add_parser("bench", help="arm benchmarks of [37]: AT, ρ_AT (Table 4), lift load (Table 5)")
+    b = sub.add_parser(
+        "bench", help="arm benchmarks of [37]: AT, ρ_AT (Table 4), lift load (Table 5)"
+    )
     b.add_argument("file", type=Path)
     b.set_defaults(func=_cmd_bench)
 

@@ -35,9 +35,7 @@ def flatten(value: Any, prefix: str = "", max_list: int = MAX_LIST) -> Iterator[
         yield prefix or "value", value
 
 
-def export(
-    path: Path, topic: str, out: TextIO, fmt: str = "csv", max_list: int = MAX_LIST
-) -> int:
+def export(path: Path, topic: str, out: TextIO, fmt: str = "csv", max_list: int = MAX_LIST) -> int:
     """Write every message of ``topic``; returns how many were written."""
     with Recording.open(path) as rec:
         counts = rec.topic_counts()

@@ -74,7 +74,9 @@ class InfoReport:
         if not self.finished:
             out.append("status:    NOT FINISHED (no summary/index) — see `pipebot-log recover`")
         sw = self.software or "unknown software"
-        out.append(f"software:  {sw} {self.version or '?'}  config digest {self.config_digest or '?'}")
+        out.append(
+            f"software:  {sw} {self.version or '?'}  config digest {self.config_digest or '?'}"
+        )
         if self.scenario:
             out.append(f"scenario:  {self.scenario}")
         if self.start_ns is not None:
@@ -86,8 +88,9 @@ class InfoReport:
         if self.run_summary is not None:
             s = self.run_summary
             out.append(
-                f"result:    {'success' if s.get('success') else 'FAILED'} — {s.get('reason', '')}; "
-                f"flown {s.get('distance_flown_m', 0):.1f} m, rolled {s.get('distance_rolled_m', 0):.1f} m, "
+                f"result:    {'success' if s.get('success') else 'FAILED'} — "
+                f"{s.get('reason', '')}; flown {s.get('distance_flown_m', 0):.1f} m, "
+                f"rolled {s.get('distance_rolled_m', 0):.1f} m, "
                 f"energy {s.get('energy_j', 0):.0f} J"
             )
         if self.phases:
@@ -96,7 +99,8 @@ class InfoReport:
             for p in self.phases:
                 dur = "-" if p.duration_s is None else f"{p.duration_s:.1f} s"
                 out.append(
-                    f"  {p.index:>3}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} {p.name}"
+                    f"  {p.index:>3}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} "
+                    f"{p.name}"
                 )
         else:
             out.append(f"phases:    none (no {PHASE_TOPIC} messages)")
@@ -126,10 +130,10 @@ class InfoReport:
         else:
             out.append("defects:   none")
         out.append("topics:")
-        dur = self.duration_s
+        span_s = self.duration_s
         for topic in sorted(self.topics):
             n = self.topics[topic]
-            rate = f"{n / dur:8.1f} Hz" if dur > 0 else " " * 11
+            rate = f"{n / span_s:8.1f} Hz" if span_s > 0 else " " * 11
             out.append(f"  {topic:<28} {n:>9} {rate}  {self.schemas.get(topic, '')}")
         out.extend(f"warning: {w}" for w in self.warnings)
         return out
@@ -143,13 +147,17 @@ def _phases(rec: Recording, t0: int) -> list[PhaseRow]:
         idx = int(b.get("index", -1))
         t_s = (m.log_time_ns - t0) / 1e9
         if b.get("state") == "started":
-            row = PhaseRow(idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, "running")
+            row = PhaseRow(
+                idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, "running"
+            )
             rows.append(row)
             open_rows[idx] = row
         else:
             row_or_none = open_rows.pop(idx, None)
             if row_or_none is None:  # an end without a start (the start was cut off)
-                row_or_none = PhaseRow(idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, "")
+                row_or_none = PhaseRow(
+                    idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, ""
+                )
                 rows.append(row_or_none)
             else:
                 row_or_none.duration_s = t_s - row_or_none.start_s

@@ -1,12 +1,13 @@
 """``pipebot-log plot``: the figures of §V from a recording, as PNG files.
 
-| file | figure | topics |
-|---|---|---|
-| ``path.png`` | planned vs executed path, top and side views, flying/rolling coloured (Fig. 27, 29) | ``vehicle/state`` (+ ``mission/plan``) |
-| ``pose.png`` | position and attitude against time, phases shaded (Fig. 28) | ``vehicle/state`` (+ ``mission/phase``) |
-| ``end_effector.png`` | TCP trajectory against its reference in {0} (Fig. 31) | ``arm/tcp`` |
-| ``base_path.png`` | rolling-base path against its waypoints in {P_i} (Fig. 14) | ``base/state`` (+ ``mission/plan``) |
-| ``loop_lag.png`` | event-loop lag histogram | ``daemon/loop_lag`` |
+- ``path.png``: planned vs executed path, top and side views, flying and rolling
+  coloured (Fig. 27, 29); ``vehicle/state`` (+ ``mission/plan``)
+- ``pose.png``: position and attitude against time, phases shaded (Fig. 28);
+  ``vehicle/state`` (+ ``mission/phase``)
+- ``end_effector.png``: TCP trajectory against its reference in {0} (Fig. 31); ``arm/tcp``
+- ``base_path.png``: rolling-base path against its waypoints in {P_i} (Fig. 14);
+  ``base/state`` (+ ``mission/plan``)
+- ``loop_lag.png``: event-loop lag histogram; ``daemon/loop_lag``
 
 The file is streamed once, for the topics the figures need only; every time
 series is held in a :class:`DecimatedSeries` of bounded size and the lag
@@ -21,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -147,7 +149,9 @@ def collect(rec: Recording, max_points: int = 20_000) -> Collected:
             rx, ry, rz = b["reference_0"]
             mx, my, mz = b["measured_0"]
             c.tcp.add(t, float(tcp_traj), t_s, rx, ry, rz, mx, my, mz)
-            c.tcp_error.add(t, float(b.get("error_m", math.dist(b["reference_0"], b["measured_0"]))))
+            c.tcp_error.add(
+                t, float(b.get("error_m", math.dist(b["reference_0"], b["measured_0"])))
+            )
         elif m.topic == BASE:
             series = c.base.setdefault(str(b.get("array")), DecimatedSeries(5, max_points))
             series.add(t, b["x_p"], b["y_p"], b["x_ref_p"], b["y_ref_p"])
@@ -184,7 +188,7 @@ def point_to_polyline_m(points: Array, polylines: Sequence[Array]) -> Array:
         if len(pl) == 1:
             segs_a.append(pl[0])
             segs_b.append(pl[0])
-        for a, b in zip(pl[:-1], pl[1:], strict=True):
+        for a, b in pairwise(pl):
             segs_a.append(a)
             segs_b.append(b)
     if not segs_a or len(points) == 0:
@@ -277,23 +281,38 @@ def figure_path(c: Collected, pipes: list[Array]) -> tuple[Figure, PathDeviation
     fig = _figure(12, 5.5)
     top, side = fig.subplots(1, 2)
     planned = planned_polylines(c.plan)
-    views = ((top, 0, 1, "x East [m]", "y North [m]", "top view"),
-             (side, 0, 2, "x East [m]", "z up [m]", "side view"))
+    views = (
+        (top, 0, 1, "x East [m]", "y North [m]", "top view"),
+        (side, 0, 2, "x East [m]", "z up [m]", "side view"),
+    )
     for ax, i, j, xl, yl, title in views:
         for pipe in pipes:
             ax.plot(pipe[:, i], pipe[:, j], color="0.75", lw=4, solid_capstyle="butt", gid="pipe")
         seen: set[str] = set()
         for kind, pts in planned:
             gid = f"planned:{kind}"
-            ax.plot(pts[:, i], pts[:, j], ls="--", lw=1.5, color=COLOURS[gid], gid=gid,
-                    label=None if gid in seen else f"planned ({kind})")
+            ax.plot(
+                pts[:, i],
+                pts[:, j],
+                ls="--",
+                lw=1.5,
+                color=COLOURS[gid],
+                gid=gid,
+                label=None if gid in seen else f"planned ({kind})",
+            )
             seen.add(gid)
         for s, e, mode in _runs(v[:, 7]):
             name = {0.0: "ground", 1.0: "fly", 2.0: "roll"}.get(mode, "fly")
             gid = f"executed:{name}"
-            seg = v[max(s - 1, 0):e]
-            ax.plot(seg[:, 1 + i], seg[:, 1 + j], lw=1.2, color=COLOURS[gid], gid=gid,
-                    label=None if gid in seen else f"executed ({name})")
+            seg = v[max(s - 1, 0) : e]
+            ax.plot(
+                seg[:, 1 + i],
+                seg[:, 1 + j],
+                lw=1.2,
+                color=COLOURS[gid],
+                gid=gid,
+                label=None if gid in seen else f"executed ({name})",
+            )
             seen.add(gid)
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
@@ -305,7 +324,9 @@ def figure_path(c: Collected, pipes: list[Array]) -> tuple[Figure, PathDeviation
     dev = None
     if planned and len(v):
         d = point_to_polyline_m(v[:, 1:4], [p for _, p in planned])
-        dev = PathDeviation(float(np.mean(d)), float(np.max(d)), float(np.percentile(d, 95)), len(d))
+        dev = PathDeviation(
+            float(np.mean(d)), float(np.max(d)), float(np.percentile(d, 95)), len(d)
+        )
         fig.suptitle(
             f"Planned vs executed path — deviation mean {dev.mean_m * 100:.1f} cm, "
             f"p95 {dev.p95_m * 100:.1f} cm, max {dev.max_m * 100:.1f} cm"
@@ -319,11 +340,24 @@ def _shade_phases(ax: Any, phases: list[Phase], t_end: float, label: bool) -> No
     for k, ph in enumerate(phases):
         end = ph.end_s if ph.end_s is not None else t_end
         colour = {"roll": "tab:green", "inspect": "tab:purple"}.get(ph.kind, "tab:blue")
-        ax.axvspan(ph.start_s, end, color=colour, alpha=0.08 if k % 2 else 0.16, lw=0,
-                   gid=f"phase:{ph.index}")
+        ax.axvspan(
+            ph.start_s,
+            end,
+            color=colour,
+            alpha=0.08 if k % 2 else 0.16,
+            lw=0,
+            gid=f"phase:{ph.index}",
+        )
         if label:
-            ax.text((ph.start_s + end) / 2, 1.0, str(ph.index), transform=ax.get_xaxis_transform(),
-                    ha="center", va="bottom", fontsize=7)
+            ax.text(
+                (ph.start_s + end) / 2,
+                1.0,
+                str(ph.index),
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="bottom",
+                fontsize=7,
+            )
 
 
 def figure_pose(c: Collected) -> Figure:
@@ -356,10 +390,23 @@ def figure_end_effector(c: Collected) -> Figure:
     path, time_ax = fig.subplots(1, 2)
     for n in np.unique(a[:, 1]):
         seg = a[a[:, 1] == n]
-        path.plot(seg[:, 4], seg[:, 5], "--", color="tab:blue", lw=1.5, gid="reference",
-                  label="reference" if n == a[0, 1] else None)
-        path.plot(seg[:, 7], seg[:, 8], color="tab:red", lw=1, gid="measured",
-                  label="end effector (FK)" if n == a[0, 1] else None)
+        path.plot(
+            seg[:, 4],
+            seg[:, 5],
+            "--",
+            color="tab:blue",
+            lw=1.5,
+            gid="reference",
+            label="reference" if n == a[0, 1] else None,
+        )
+        path.plot(
+            seg[:, 7],
+            seg[:, 8],
+            color="tab:red",
+            lw=1,
+            gid="measured",
+            label="end effector (FK)" if n == a[0, 1] else None,
+        )
     path.set_xlabel("y0 [m]")
     path.set_ylabel("z0 [m]")
     path.set_title("TCP in {0}, plane Y0–Z0")
@@ -394,11 +441,26 @@ def figure_base_path(c: Collected) -> Figure:
     for ax, name in zip(axes, arrays, strict=True):
         s = c.base[name].array()
         for pts in waypoints.get(name, []):
-            ax.plot(pts[:, 0], pts[:, 1], "o--", color="tab:blue", ms=6, gid="waypoints",
-                    label="planned waypoints")
+            ax.plot(
+                pts[:, 0],
+                pts[:, 1],
+                "o--",
+                color="tab:blue",
+                ms=6,
+                gid="waypoints",
+                label="planned waypoints",
+            )
         refs = np.unique(s[:, 3:5], axis=0)
-        ax.plot(refs[:, 0], refs[:, 1], "x", color="tab:green", ms=9, mew=2, gid="reference",
-                label="reference (x_ref, y_ref)")
+        ax.plot(
+            refs[:, 0],
+            refs[:, 1],
+            "x",
+            color="tab:green",
+            ms=9,
+            mew=2,
+            gid="reference",
+            label="reference (x_ref, y_ref)",
+        )
         ax.plot(s[:, 1], s[:, 2], color="tab:red", lw=1.2, gid="base", label="rolling base")
         ax.set_xlabel("x_P [m]")
         ax.set_ylabel("y_P [m]")
@@ -413,8 +475,14 @@ def figure_loop_lag(c: Collected) -> Figure:
     fig = _figure(8, 4.5)
     ax = fig.subplots()
     for k, colour in (("p50_ms", "tab:green"), ("p99_ms", "tab:orange"), ("max_ms", "tab:red")):
-        ax.stairs(c.lag_hist[k], LAG_EDGES_MS, color=colour, lw=1.5, gid=f"lag:{k}",
-                  label=f"{k.replace('_ms', '')} per second")
+        ax.stairs(
+            c.lag_hist[k],
+            LAG_EDGES_MS,
+            color=colour,
+            lw=1.5,
+            gid=f"lag:{k}",
+            label=f"{k.replace('_ms', '')} per second",
+        )
     ax.set_xscale("log")
     ax.set_xlabel("loop lag [ms]")
     ax.set_ylabel("seconds of run")
@@ -465,7 +533,7 @@ def plot(
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     for name in names:
-        title, topics = FIGURES[name]
+        _title, topics = FIGURES[name]
         missing = [t for t in topics if not c.counts.get(t)]
         if missing:
             result.skipped[name] = f"the recording has no {', '.join(missing)} messages"

@@ -194,7 +194,9 @@ class Recording:
         except (McapError, EOFError, struct.error, ValueError, UnicodeDecodeError):
             return
 
-    def _stream_messages(self, topics: set[str] | None, *, decode: bool) -> Iterator[DecodedMessage]:
+    def _stream_messages(
+        self, topics: set[str] | None, *, decode: bool
+    ) -> Iterator[DecodedMessage]:
         channels: dict[int, Channel] = {}
         for rec in self._stream_records():
             if isinstance(rec, Channel):

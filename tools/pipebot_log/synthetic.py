@@ -19,6 +19,7 @@ import hashlib
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -105,7 +106,7 @@ def _along(pts: list[np.ndarray], u: float) -> tuple[np.ndarray, int]:
     """The point at fraction u of a polyline's length, and the leg it is on."""
     if len(pts) == 1:
         return pts[0].copy(), 0
-    legs = [float(np.linalg.norm(b - a)) for a, b in zip(pts, pts[1:], strict=False)]
+    legs = [float(np.linalg.norm(b - a)) for a, b in pairwise(pts)]
     total = sum(legs) or 1.0
     s = u * total
     for i, ell in enumerate(legs):
@@ -125,19 +126,17 @@ def paper_plan(scenario: Scenario, options: RunOptions = RunOptions()) -> Plan:
     here = home.copy()
 
     def seg(kind: SegmentKind, pts: list[np.ndarray], **kw: object) -> None:
-        length = float(sum(np.linalg.norm(b - a) for a, b in zip(pts, pts[1:], strict=False)))
-        segs.append(
-            Segment(kind=kind, waypoints_e=[_v(p) for p in pts], length_m=length, **kw)  # type: ignore[arg-type]
-        )
+        length = float(sum(np.linalg.norm(b - a) for a, b in pairwise(pts)))
+        segs.append(Segment(kind=kind, waypoints_e=[_v(p) for p in pts], length_m=length, **kw))
 
-    up = home + [0, 0, alt]
+    up = home + np.array([0.0, 0.0, alt])
     seg(SegmentKind.TAKEOFF, [here, up])
     here = up
     for ip in scenario.inspection_points:
         g = geos[ip.array]
         ip_x = float(g.to_p(ip.position_e)[0])
         land, ip_e = _landing_points(g, ip_x)
-        above = land + [0, 0, alt - land[2] + home[2]]
+        above = land + np.array([0.0, 0.0, alt - land[2] + home[2]])
         seg(SegmentKind.FLY, [here, above])
         seg(SegmentKind.LAND, [above, land], array=g.spec.name)
         # a slight weave across the pipes' top on the way, so Fig. 14 has a corner to follow
@@ -150,7 +149,7 @@ def paper_plan(scenario: Scenario, options: RunOptions = RunOptions()) -> Plan:
             inspection_point=ip.name,
         )
         seg(SegmentKind.INSPECT, [ip_e], array=g.spec.name, inspection_point=ip.name)
-        climb = ip_e + [0, 0, alt - ip_e[2] + home[2]]
+        climb = ip_e + np.array([0.0, 0.0, alt - ip_e[2] + home[2]])
         seg(SegmentKind.TAKEOFF, [ip_e, climb], array=g.spec.name)
         here = climb
     seg(SegmentKind.FLY, [here, up])
@@ -194,11 +193,19 @@ def contour_reference_0(t_s: float, gap_m: float, amplitude_m: float) -> Vec:
     x0, z0 = 0.3, -0.35
     s, a = gap_m, amplitude_m
     if t_s < t_a:  # Eq. 13
-        return (x0, s / 2 + a + a * math.cos(math.pi * t_s / t_a), z0 - a * math.sin(math.pi * t_s / t_a))
+        return (
+            x0,
+            s / 2 + a + a * math.cos(math.pi * t_s / t_a),
+            z0 - a * math.sin(math.pi * t_s / t_a),
+        )
     if t_s < t_b:  # Eq. 14
         return (x0, s / 2 - s * (t_s - t_a) / (t_b - t_a), z0)
     u = min(t_s, t_c) - t_b  # Eq. 15
-    return (x0, -s / 2 - a + a * math.cos(math.pi * u / (t_c - t_b)), z0 - a * math.sin(math.pi * u / (t_c - t_b)))
+    return (
+        x0,
+        -s / 2 - a + a * math.cos(math.pi * u / (t_c - t_b)),
+        z0 - a * math.sin(math.pi * u / (t_c - t_b)),
+    )
 
 
 def _track_scene(plan: Plan, track: list[Vec], t_ns: int) -> SceneUpdate:
@@ -208,7 +215,9 @@ def _track_scene(plan: Plan, track: list[Vec], t_ns: int) -> SceneUpdate:
     if len(track) >= 2:
         pts = [Point3(x=p[0], y=p[1], z=p[2]) for p in track]
         lines.append(LinePrimitive(points=pts, color=Color(r=1.0, g=0.1, b=0.1, a=1.0)))
-    return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id="E", id="mission/path", lines=lines)])
+    return SceneUpdate(
+        entities=[SceneEntity(timestamp=ts, frame_id="E", id="mission/path", lines=lines)]
+    )
 
 
 def nominal_run(
@@ -224,7 +233,16 @@ def nominal_run(
     ns = 1_000_000_000
     yield "site/scene", site_scene(scenario, t), t
     yield "tf", site_frames(scenario, t), t
-    yield "log", Log(timestamp=Time.from_ns(t), level=LogLevel.INFO, message="mission start", name="synthetic"), t
+    yield (
+        "log",
+        Log(
+            timestamp=Time.from_ns(t),
+            level=LogLevel.INFO,
+            message="mission start",
+            name="synthetic",
+        ),
+        t,
+    )
     t += 1000
     yield "mission/plan", plan, t
     yield "mission/scene", _track_scene(plan, [], t), t
@@ -240,7 +258,11 @@ def nominal_run(
         nonlocal next_lag
         while next_lag <= until:
             p50 = float(abs(rng.normal(0.8, 0.2)))
-            yield "daemon/loop_lag", LoopLag(p50_ms=p50, p99_ms=p50 * 4, max_ms=p50 * 8, samples=50), next_lag
+            yield (
+                "daemon/loop_lag",
+                LoopLag(p50_ms=p50, p99_ms=p50 * 4, max_ms=p50 * 8, samples=50),
+                next_lag,
+            )
             next_lag += ns
 
     for i, seg in enumerate(plan.segments):
@@ -248,10 +270,20 @@ def nominal_run(
         name = _phase_name(seg, nxt)
         start = t
         kind = seg.kind.value
-        yield "mission/phase", PhaseChange(
-            index=i, total=total, name=name, kind=kind, state="started",  # type: ignore[arg-type]
-            array=seg.array, inspection_point=seg.inspection_point, elapsed_s=(t - t0_ns) / 1e9,
-        ), t
+        yield (
+            "mission/phase",
+            PhaseChange(
+                index=i,
+                total=total,
+                name=name,
+                kind=kind,
+                state="started",
+                array=seg.array,
+                inspection_point=seg.inspection_point,
+                elapsed_s=(t - t0_ns) / 1e9,
+            ),
+            t,
+        )
         g = geos.get(seg.array or "")
         pts = [np.asarray(p, dtype=float) for p in seg.waypoints_e]
         if seg.kind == SegmentKind.INSPECT:
@@ -268,51 +300,98 @@ def nominal_run(
         tcp_i = 0
         on_array = seg.kind in (SegmentKind.ROLL, SegmentKind.INSPECT)
         noise = options.array_noise_m if on_array else options.air_noise_m
-        mode = "array" if on_array else ("ground" if seg.kind == SegmentKind.TAKEOFF and i == 0 else "air")
+        mode = (
+            "array"
+            if on_array
+            else ("ground" if seg.kind == SegmentKind.TAKEOFF and i == 0 else "air")
+        )
         a, b = pts[0], pts[-1]
         yaw = math.atan2(b[1] - a[1], b[0] - a[0]) if np.linalg.norm((b - a)[:2]) > 0.05 else 0.0
         for k in range(n):
             ideal, leg = _along(pts, k / (n - 1))
             p = ideal + rng.normal(0.0, noise, 3) + offset
             vel = (b - a) / duration_s
-            rpy = (float(rng.normal(0, 0.01)), float(rng.normal(0, 0.01)), yaw + float(rng.normal(0, 0.01)))
-            if k == 0 and i == 0:
-                mode_k = "ground"
-            else:
-                mode_k = mode if mode != "ground" else "air"
+            rpy = (
+                float(rng.normal(0, 0.01)),
+                float(rng.normal(0, 0.01)),
+                yaw + float(rng.normal(0, 0.01)),
+            )
+            mode_k = "ground" if k == 0 and i == 0 else ("air" if mode == "ground" else mode)
             yield from lag_events(t)
-            yield "vehicle/state", VehicleSample(
-                position_e=_v(p), velocity_e=_v(vel), rpy_rad=rpy, mode=mode_k,  # type: ignore[arg-type]
-                array=seg.array if on_array else None, phase=i,
-            ), t
-            yield "vehicle/pose", PoseInFrame(
-                timestamp=Time.from_ns(t), frame_id="E",
-                pose=Pose(position=Vector3(x=p[0], y=p[1], z=p[2]), orientation=Quaternion.from_rpy(*rpy)),
-            ), t
+            yield (
+                "vehicle/state",
+                VehicleSample(
+                    position_e=_v(p),
+                    velocity_e=_v(vel),
+                    rpy_rad=rpy,
+                    mode=mode_k,
+                    array=seg.array if on_array else None,
+                    phase=i,
+                ),
+                t,
+            )
+            yield (
+                "vehicle/pose",
+                PoseInFrame(
+                    timestamp=Time.from_ns(t),
+                    frame_id="E",
+                    pose=Pose(
+                        position=Vector3(x=p[0], y=p[1], z=p[2]),
+                        orientation=Quaternion.from_rpy(*rpy),
+                    ),
+                ),
+                t,
+            )
             if k % 2 == 0:
-                yield "tf", FrameTransforms(transforms=[
-                    FrameTransform(
-                        timestamp=Time.from_ns(t), parent_frame_id="E", child_frame_id="B",
-                        translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=Quaternion.from_rpy(*rpy),
+                yield (
+                    "tf",
+                    FrameTransforms(
+                        transforms=[
+                            FrameTransform(
+                                timestamp=Time.from_ns(t),
+                                parent_frame_id="E",
+                                child_frame_id="B",
+                                translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                                rotation=Quaternion.from_rpy(*rpy),
+                            ),
+                            FrameTransform(
+                                timestamp=Time.from_ns(t),
+                                parent_frame_id="B",
+                                child_frame_id="0",
+                                translation=Vector3(x=0.0, y=0.0, z=-0.2),
+                                rotation=Quaternion(),
+                            ),
+                        ]
                     ),
-                    FrameTransform(
-                        timestamp=Time.from_ns(t), parent_frame_id="B", child_frame_id="0",
-                        translation=Vector3(x=0.0, y=0.0, z=-0.2), rotation=Quaternion(),
-                    ),
-                ]), t
+                    t,
+                )
             if k % 10 == 0:
                 track.append(_v(p))
-            if seg.kind == SegmentKind.ROLL and g is not None and seg.waypoints_p and k % max(int(options.vehicle_hz / options.base_hz), 1) == 0:
+            if (
+                seg.kind == SegmentKind.ROLL
+                and g is not None
+                and seg.waypoints_p
+                and k % max(int(options.vehicle_hz / options.base_hz), 1) == 0
+            ):
                 pp = g.to_p(p)
                 ref = np.asarray(seg.waypoints_p[min(leg + 1, len(seg.waypoints_p) - 1)])
                 e_p = float(math.hypot(ref[0] - pp[0], ref[1] - pp[1]))  # Eq. 6
                 e_psi = math.atan2(ref[1] - pp[1], ref[0] - pp[0]) - rpy[2]  # Eq. 7
-                yield "base/state", BaseSample(
-                    array=g.spec.name, x_p=float(pp[0]), y_p=float(pp[1]), psi_rad=rpy[2],
-                    x_ref_p=float(ref[0]), y_ref_p=float(ref[1]),
-                    v_ref_m_s=min(0.6 * e_p, options.roll_speed_m_s),  # Eq. 4
-                    gamma_ref_rad=1.2 * e_psi, e_p_m=e_p,  # Eq. 5
-                ), t
+                yield (
+                    "base/state",
+                    BaseSample(
+                        array=g.spec.name,
+                        x_p=float(pp[0]),
+                        y_p=float(pp[1]),
+                        psi_rad=rpy[2],
+                        x_ref_p=float(ref[0]),
+                        y_ref_p=float(ref[1]),
+                        v_ref_m_s=min(0.6 * e_p, options.roll_speed_m_s),  # Eq. 4
+                        gamma_ref_rad=1.2 * e_psi,
+                        e_p_m=e_p,  # Eq. 5
+                    ),
+                    t,
+                )
             if seg.kind == SegmentKind.INSPECT and g is not None:
                 # the arm's samples (50 Hz) that fall before the next vehicle sample
                 while tcp_i / options.tcp_hz < (k + 1) / options.vehicle_hz:
@@ -320,53 +399,116 @@ def nominal_run(
                     tj = start + int(t_in * 1e9)
                     tcp_i += 1
                     if t_in < 2.0:
-                        segment, t_s, ref = "deploy", t_in, (0.3, 0.25, 0.1 - 0.2 * t_in)
+                        segment, t_s, tcp_ref = "deploy", t_in, (0.3, 0.25, 0.1 - 0.2 * t_in)
                     elif t_in < 10.0:
                         segment, t_s = "contour", t_in - 2.0
-                        ref = contour_reference_0(t_s, g.spec.gap_m, 0.1)
+                        tcp_ref = contour_reference_0(t_s, g.spec.gap_m, 0.1)
                     else:
                         segment, t_s = "retrieve", t_in - 10.0
-                        ref = (0.3, -0.25, -0.3 + 0.2 * (t_in - 10.0))
-                    meas = np.asarray(ref) + rng.normal(0.0, options.tcp_noise_m / math.sqrt(3), 3)
-                    yield "arm/tcp", TcpSample(
-                        t_s=t_s, reference_0=ref, measured_0=_v(meas),
-                        error_m=float(np.linalg.norm(meas - np.asarray(ref))),
-                        segment=segment, inspection_point=seg.inspection_point,  # type: ignore[arg-type]
-                    ), tj
+                        tcp_ref = (0.3, -0.25, -0.3 + 0.2 * (t_in - 10.0))
+                    meas = np.asarray(tcp_ref) + rng.normal(
+                        0.0, options.tcp_noise_m / math.sqrt(3), 3
+                    )
+                    yield (
+                        "arm/tcp",
+                        TcpSample(
+                            t_s=t_s,
+                            reference_0=tcp_ref,
+                            measured_0=_v(meas),
+                            error_m=float(np.linalg.norm(meas - np.asarray(tcp_ref))),
+                            segment=segment,
+                            inspection_point=seg.inspection_point,
+                        ),
+                        tj,
+                    )
                 if k == n // 2:
                     for d in g.spec.defects:
                         pos = g.to_e([d.x_m, g.pipe_offset_y(d.pipe), -g.spec.pipe_diameter_m])
                         dm = DefectMarked(
-                            inspection_point=seg.inspection_point or "", array=g.spec.name, pipe=d.pipe,
-                            position_e=_v(pos), kind=d.kind, size_m=d.size_m, reading=0.8,
+                            inspection_point=seg.inspection_point or "",
+                            array=g.spec.name,
+                            pipe=d.pipe,
+                            position_e=_v(pos),
+                            kind=d.kind,
+                            size_m=d.size_m,
+                            reading=0.8,
                         )
                         defects.append(dm)
                         yield "mission/defect", dm, t
             if options.fault and i == 6 and k == n // 2:
-                f = Fault(kind="fix_lost", phase=i, safe_state="hold", detail="prism lost for 2.1 s")
+                f = Fault(
+                    kind="fix_lost", phase=i, safe_state="hold", detail="prism lost for 2.1 s"
+                )
                 faults.append(f)
                 yield "mission/fault", f, t
-                yield "log", Log(timestamp=Time.from_ns(t), level=LogLevel.WARNING, message="fix lost: hold", name="synthetic"), t
+                yield (
+                    "log",
+                    Log(
+                        timestamp=Time.from_ns(t),
+                        level=LogLevel.WARNING,
+                        message="fix lost: hold",
+                        name="synthetic",
+                    ),
+                    t,
+                )
             t += dt_v
-        yield "mission/phase", PhaseChange(
-            index=i, total=total, name=name, kind=kind, state="done",  # type: ignore[arg-type]
-            array=seg.array, inspection_point=seg.inspection_point, elapsed_s=(t - t0_ns) / 1e9,
-        ), t
-        phases.append(PhaseSummary(index=i, name=name, kind=kind, state="done", duration_s=(t - start) / 1e9))
+        yield (
+            "mission/phase",
+            PhaseChange(
+                index=i,
+                total=total,
+                name=name,
+                kind=kind,
+                state="done",
+                array=seg.array,
+                inspection_point=seg.inspection_point,
+                elapsed_s=(t - t0_ns) / 1e9,
+            ),
+            t,
+        )
+        phases.append(
+            PhaseSummary(index=i, name=name, kind=kind, state="done", duration_s=(t - start) / 1e9)
+        )
         if i == 4 and options.drops:
-            yield "bus/drops", BusDrops(total=options.drops, per_topic={"vehicle/state": options.drops}, per_subscriber={"mission": options.drops}), t
+            yield (
+                "bus/drops",
+                BusDrops(
+                    total=options.drops,
+                    per_topic={"vehicle/state": options.drops},
+                    per_subscriber={"mission": options.drops},
+                ),
+                t,
+            )
     yield from pending
     yield "mission/scene", _track_scene(plan, track, t), t
-    yield "mission/summary", RunSummary(
-        success=True, reason="all inspection points done", phases=phases,
-        distance_flown_m=plan.distance_flown_m, distance_rolled_m=plan.distance_rolled_m,
-        energy_j=plan.energy_j, defects=defects, faults=faults, drops=options.drops,
-        duration_s=(t - t0_ns) / 1e9,
-    ), t
-    yield "log", Log(timestamp=Time.from_ns(t), level=LogLevel.INFO, message="mission done", name="synthetic"), t
+    yield (
+        "mission/summary",
+        RunSummary(
+            success=True,
+            reason="all inspection points done",
+            phases=phases,
+            distance_flown_m=plan.distance_flown_m,
+            distance_rolled_m=plan.distance_rolled_m,
+            energy_j=plan.energy_j,
+            defects=defects,
+            faults=faults,
+            drops=options.drops,
+            duration_s=(t - t0_ns) / 1e9,
+        ),
+        t,
+    )
+    yield (
+        "log",
+        Log(
+            timestamp=Time.from_ns(t), level=LogLevel.INFO, message="mission done", name="synthetic"
+        ),
+        t,
+    )
 
 
-def run_metadata(config_json: str, scenario: Scenario, version: str = "synthetic") -> dict[str, str]:
+def run_metadata(
+    config_json: str, scenario: Scenario, version: str = "synthetic"
+) -> dict[str, str]:
     """The "pipebotd" metadata record, as the daemon writes it."""
     return {
         "software": "pipebotd",
@@ -390,7 +532,9 @@ def record_run(
 ) -> Path:
     """Publish the events through a real Bus into a real Recorder; returns the finished file."""
     rec = Recorder(
-        RecorderConfig(directory=directory, chunk_size_bytes=chunk_size_bytes, queue_size=1_000_000),
+        RecorderConfig(
+            directory=directory, chunk_size_bytes=chunk_size_bytes, queue_size=1_000_000
+        ),
         metadata=metadata,
         attachments=[("synthetic.txt", b"synthetic run\n", "text/plain")],
         name=name,
