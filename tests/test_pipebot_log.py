@@ -626,3 +626,15 @@ def test_recover_sits_beside_the_others(
     rec = src.with_name("k.recovered.mcap")
     rc, out, _ = run_cli(capsys, "check", str(rec))
     assert rc == 0, out
+
+
+def test_commands_on_a_damaged_chunk_say_so(
+    nominal: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    off, length, topics = next(s for s in _chunk_spans(nominal) if "vehicle/state" in s[2])
+    bad = tmp_path / "bad.mcap"
+    _flip(nominal, bad, off + length // 2, n=64)
+    rc, _, err = run_cli(capsys, "plot", str(bad), "--out", str(tmp_path / "png"))
+    assert rc == 2 and "is damaged" in err and "pipebot-log check" in err
+    rc, _, err = run_cli(capsys, "export", str(bad), "--topic", "vehicle/state")
+    assert rc == 2 and "is damaged" in err

@@ -337,6 +337,13 @@ class _Checker:
             extra = self.invalid[ch.id] - self.max_examples
             if extra > 0:
                 self.problem(f"… and {extra} more invalid messages on {ch.topic!r}")
+        names = {s.name for s in self.schemas.values()}
+        for fg, what in (
+            ("foxglove.SceneUpdate", "no 3-D scene (pipes, planned path, track)"),
+            ("foxglove.FrameTransforms", "no frame tree"),
+        ):
+            if fg not in names:
+                r.notes.append(f"no {fg} channel: Foxglove shows {what}")
         for cid, n in sorted(self.unknown_channel.items()):
             self.problem(f"{n} message(s) on channel id {cid}, which the file never defines")
         if not r.finished:

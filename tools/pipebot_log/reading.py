@@ -22,6 +22,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
+from zstandard import ZstdError
 
 Json = Any
 """A decoded JSON message body."""
@@ -162,11 +163,17 @@ class Recording:
             present = {c.topic for c in self.summary.channels.values()}
             if not wanted & present:
                 return
-            for _schema, channel, message in self.reader.iter_messages(
-                topics=sorted(wanted), reverse=reverse
-            ):
-                body = json.loads(message.data) if decode else None
-                yield DecodedMessage(channel.topic, message.log_time, body)
+            try:
+                for _schema, channel, message in self.reader.iter_messages(
+                    topics=sorted(wanted), reverse=reverse
+                ):
+                    body = json.loads(message.data) if decode else None
+                    yield DecodedMessage(channel.topic, message.log_time, body)
+            except (McapError, ValueError, EOFError, struct.error, zlib.error, ZstdError) as exc:
+                raise RecordingError(
+                    f"{self.path}: a chunk holding {', '.join(sorted(wanted & present))} is "
+                    f"damaged ({type(exc).__name__}: {exc}); `pipebot-log check` names it"
+                ) from exc
             return
         if reverse:
             yield from reversed(list(self._stream_messages(wanted, decode=decode)))
