@@ -631,7 +631,7 @@ def test_recover_sits_beside_the_others(
 def test_commands_on_a_damaged_chunk_say_so(
     nominal: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    off, length, topics = next(s for s in _chunk_spans(nominal) if "vehicle/state" in s[2])
+    off, length, _topics = next(s for s in _chunk_spans(nominal) if "vehicle/state" in s[2])
     bad = tmp_path / "bad.mcap"
     _flip(nominal, bad, off + length // 2, n=64)
     rc, _, err = run_cli(capsys, "plot", str(bad), "--out", str(tmp_path / "png"))
