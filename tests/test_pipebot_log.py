@@ -638,3 +638,22 @@ def test_commands_on_a_damaged_chunk_say_so(
     assert rc == 2 and "is damaged" in err and "pipebot-log check" in err
     rc, _, err = run_cli(capsys, "export", str(bad), "--topic", "vehicle/state")
     assert rc == 2 and "is damaged" in err
+
+
+def test_pipebot_log_runs_as_a_process(nominal: Path, tmp_path: Path) -> None:
+    def run(*argv: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "pipebot_log.cli", *argv],
+            cwd=ROOT,
+            env=ENV,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+
+    out = run("info", str(nominal))
+    assert out.returncode == 0 and "phases (13):" in out.stdout
+    out = run("plot", str(nominal), "--out", str(tmp_path), "--only", "nosuch")
+    assert out.returncode == 2 and "unknown figure" in out.stderr
+    out = run("export", str(nominal), "--topic", "mission/defect", "--format", "jsonl")
+    assert out.returncode == 0 and json.loads(out.stdout)["kind"] == "corrosion"

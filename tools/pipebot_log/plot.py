@@ -391,21 +391,23 @@ def figure_end_effector(c: Collected) -> Figure:
     for n in np.unique(a[:, 1]):
         seg = a[a[:, 1] == n]
         path.plot(
-            seg[:, 4],
-            seg[:, 5],
-            "--",
-            color="tab:blue",
-            lw=1.5,
-            gid="reference",
-            label="reference" if n == a[0, 1] else None,
-        )
-        path.plot(
             seg[:, 7],
             seg[:, 8],
             color="tab:red",
             lw=1,
+            alpha=0.8,
             gid="measured",
             label="end effector (FK)" if n == a[0, 1] else None,
+        )
+        path.plot(
+            seg[:, 4],
+            seg[:, 5],
+            "--",
+            color="tab:blue",
+            lw=1.8,
+            zorder=3,
+            gid="reference",
+            label="reference" if n == a[0, 1] else None,
         )
     path.set_xlabel("y0 [m]")
     path.set_ylabel("z0 [m]")
@@ -414,9 +416,20 @@ def figure_end_effector(c: Collected) -> Figure:
     path.legend(fontsize=8)
     path.grid(True, alpha=0.3)
     g = break_gaps(a)
-    for k, name in ((4, "y"), (5, "z")):
-        time_ax.plot(g[:, 0], g[:, k], "--", lw=1, gid=f"reference:{name}", label=f"{name}0 ref")
-        time_ax.plot(g[:, 0], g[:, k + 3], lw=1, gid=f"measured:{name}", label=f"{name}0 TCP")
+    for k, name, colour in ((4, "y", "tab:orange"), (5, "z", "tab:red")):
+        time_ax.plot(
+            g[:, 0], g[:, k + 3], color=colour, lw=1, gid=f"measured:{name}", label=f"{name}0 TCP"
+        )
+        time_ax.plot(
+            g[:, 0],
+            g[:, k],
+            "--",
+            color="tab:blue",
+            lw=1.2,
+            zorder=3,
+            gid=f"reference:{name}",
+            label=f"{name}0 ref",
+        )
     err = c.tcp_error.array()
     eg = break_gaps(err)
     time_ax.plot(eg[:, 0], eg[:, 1], color="k", lw=0.8, gid="error", label="|error|")
