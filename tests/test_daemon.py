@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from pipebotd.config.models import RobotGeometry
 from pipebotd.hil.launcher import HilControl
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -91,7 +92,9 @@ async def test_hil_process_serves_ports_and_control(tmp_path: Path) -> None:
         assert (await ctl.request({"cmd": "ping"}))["ok"]
         state = await ctl.request({"cmd": "state"})
         assert state["world"]["contact"] == "ground"
-        assert state["world"]["position_e"] == [2.0, 2.0, 0.0]
+        # Home at (2, 2, 0) on the ground: the body rests base_height_m above it.
+        home = [2.0, 2.0, RobotGeometry().base_height_m]
+        assert state["world"]["position_e"] == pytest.approx(home)
         serial = {n: p for n, p in ports.items() if n != "control" and not p.startswith("udp")}
         assert all(Path(p).is_char_device() for p in serial.values()), serial
         with pytest.raises(RuntimeError, match="unknown command"):

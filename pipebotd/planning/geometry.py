@@ -51,6 +51,25 @@ def segment_segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> Arra
     cp = p0 + s[:, None] * d1
     cq = q0 + t[:, None] * d2
     out: Array = np.linalg.norm(cp - cq, axis=1)
+    if np.any(parallel):
+        # (Nearly) parallel segments are closest at an endpoint of one of them;
+        # the closed form above picks s = 0, which can miss it by the tilt.
+        k = parallel
+        ends = np.minimum.reduce(
+            [
+                _point_segment(p0[k], q0[k], d2[k], e[k]),
+                _point_segment(p1[k], q0[k], d2[k], e[k]),
+                _point_segment(q0[k], p0[k], d1[k], a[k]),
+                _point_segment(q1[k], p0[k], d1[k], a[k]),
+            ]
+        )
+        out[k] = np.minimum(out[k], ends)
+    return out
+
+
+def _point_segment(x: Array, o: Array, d: Array, dd: Array) -> Array:
+    u = np.clip(np.einsum("md,md->m", x - o, d) / dd, 0.0, 1.0)
+    out: Array = np.linalg.norm(x - (o + u[:, None] * d), axis=1)
     return out
 
 
