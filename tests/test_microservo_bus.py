@@ -112,7 +112,7 @@ async def test_ping_reports_version_kind_and_range(hil_dir: Path, paper_scenario
     async with chain(hil_dir, paper_scenario) as c:
         p1 = await c.bus.ping(1)
         p3 = await c.bus.ping(3)
-        assert (p1.protocol_major, p1.protocol_minor) == (1, 0)
+        assert (p1.protocol_major, p1.protocol_minor) == (1, 1)
         assert p1.kind == JointKind.ROTARY and p3.kind == JointKind.LINEAR
         assert p3.range_min == -300_000 and p3.range_max == 300_000
         assert p1.status & Status.RESET

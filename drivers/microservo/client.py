@@ -10,7 +10,8 @@ queue, pending requests failed at once on disconnect.
 
 Units at this API are SI: rad for the wrist joints, m for the linear guide (the
 wire carries µrad / µm). Published: ``microservo/raw`` (RawFrame, every frame and
-skipped byte), ``microservo/state`` (:class:`MicroServoState`), ``microservo/event``.
+skipped byte), ``microservo/state`` (:class:`MicroServoState`), ``microservo/probe``
+(:class:`ProbeSample`, the inspection probe's board, protocol v1.1), ``microservo/event``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
 from drivers.herkulex.client import ChainArbiter, ChainLink
 from drivers.microservo.codec import (
     BROADCAST,
+    DEFAULT_PROBE_ADDRESS,
     PROTOCOL_MAJOR,
     BadCrc,
     ClearFaults,
@@ -38,6 +40,9 @@ from drivers.microservo.codec import (
     NakReason,
     Ping,
     PingReply,
+    ProbeFlags,
+    ProbeReply,
+    ReadProbe,
     ReadState,
     Reply,
     Request,
@@ -51,6 +56,7 @@ from drivers.microservo.codec import (
     SyncGoal,
     TorqueMode,
     decode,
+    probe_reading_from_wire,
 )
 
 Severity = Literal["debug", "info", "warning", "error"]
@@ -84,6 +90,30 @@ class MicroServoRefused(MicroServoError):
 
 class MicroServoVersionError(MicroServoError):
     """The board speaks another major protocol version."""
+
+
+class MicroServoProbeFault(MicroServoError):
+    """The probe board answered but has no valid sample (head unplugged or faulty)."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True, slots=True)
+class ProbeSample:
+    """One inspection-probe sample (topic ``microservo/probe``)."""
+
+    reading: float
+    """0.0 (sound surface) … 1.0 (strongest defect signal)."""
+    contact: bool
+    """The probe head touches a surface; readings off contact are meaningless."""
+    counter: int
+    """The board's sample counter (wraps at 2³²): unchanged means no new sample."""
+    t_mono_ns: int
+    """Host monotonic clock when the reply arrived."""
+    status: int = 0
+    """The probe board's status flags (codec.Status)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,7 +158,7 @@ _TORQUE = {
     "free": TorqueMode.FREE,
     "brake": TorqueMode.BRAKE,
 }
-_IDEMPOTENT = (Ping, ReadState, SetTorque, ClearFaults, Stop)
+_IDEMPOTENT = (Ping, ReadState, SetTorque, ClearFaults, Stop, ReadProbe)
 
 
 def _micro(value_si: float) -> int:
@@ -149,8 +179,11 @@ class MicroServoBus:
         joints: Mapping[str, int] | None = None,
         reconnect_interval_s: float = 0.5,
         device: str = "microservo",
+        probe_addr: int = DEFAULT_PROBE_ADDRESS,
     ) -> None:
         self.device = device
+        self.probe_addr = probe_addr
+        """The inspection probe's board (``[microservo] probe_id``)."""
         self.publish = publish
         self.request_timeout_s = request_timeout_s
         self.retries = retries
@@ -171,6 +204,9 @@ class MicroServoBus:
         self.bad_frames = 0
         self.bytes_in = 0
         self.echoes = 0
+        self.probe_stale_reads = 0
+        """READ_PROBE replies whose counter had not advanced since the previous one."""
+        self._probe_counter: int | None = None
         self.broadcast_guard_s = 0.001
         """Silence after a broadcast's last byte while the boards execute it (spec §8)."""
 
@@ -357,6 +393,34 @@ class MicroServoBus:
         self.publish(f"{self.device}/state", state)
         return state
 
+    async def read_probe(self) -> ProbeSample:
+        """The inspection probe's latest sample (READ_PROBE to ``probe_addr``), published
+        on ``{device}/probe``. Retried like READ_STATE; ``MicroServoProbeFault`` when the
+        board flags the sample invalid (the head unplugged), ``MicroServoRefused`` when the
+        address holds a board without a probe (v1.0 boards answer NAK UNKNOWN_COMMAND)."""
+        reply = await self.request(ReadProbe(self.probe_addr))
+        assert isinstance(reply, ProbeReply)
+        t = time.monotonic_ns()
+        if not reply.flags & ProbeFlags.VALID:
+            self._event("probe_fault", f"probe {reply.addr}: no valid sample", "error")
+            raise MicroServoProbeFault(
+                f"{self.device}: probe {reply.addr} has no valid sample "
+                f"(status {Status(reply.status)!r})",
+                reply.status,
+            )
+        if reply.counter == self._probe_counter:
+            self.probe_stale_reads += 1
+        self._probe_counter = reply.counter
+        sample = ProbeSample(
+            probe_reading_from_wire(reply.reading),
+            bool(reply.flags & ProbeFlags.CONTACT),
+            reply.counter,
+            t,
+            reply.status,
+        )
+        self.publish(f"{self.device}/probe", sample)
+        return sample
+
     async def read_states(self, addrs: Iterable[int]) -> dict[int, MicroServoState]:
         return {a: await self.read_state(a) for a in addrs}
 
@@ -399,10 +463,12 @@ __all__ = [
     "MicroServoBus",
     "MicroServoError",
     "MicroServoNotConnected",
+    "MicroServoProbeFault",
     "MicroServoRefused",
     "MicroServoReplyError",
     "MicroServoState",
     "MicroServoTimeout",
     "MicroServoVersionError",
     "NakReason",
+    "ProbeSample",
 ]

@@ -1,4 +1,4 @@
-"""The pipebot micro-servo bus protocol v1.0 (spec: docs/protocols/microservo.md), pure.
+"""The pipebot micro-servo bus protocol v1.1 (spec: docs/protocols/microservo.md), pure.
 
 Frame: ``A5 5A addr ctrl seq len payload… crc_lo crc_hi``. ``ctrl`` bit 7 marks a
 reply, bits 0–6 the command; ``seq`` is the host's request number, echoed; ``len``
@@ -6,6 +6,8 @@ reply, bits 0–6 the command; ``seq`` is the host's request number, echoed; ``l
 ``addr … payload``, sent low byte first. Integers are little-endian. Positions are
 µrad (rotary joints) or µm (the linear guide), speeds the same per second,
 playtimes ms, currents mA. Every reply payload starts with the 16-bit status.
+v1.1 adds the inspection probe board (joint kind PROBE) and its READ_PROBE command:
+a reading 0…65535 ↔ 0.0…1.0, contact/valid flags and a free-running sample counter.
 """
 
 from __future__ import annotations
@@ -25,8 +27,12 @@ FACTORY_ADDRESS = 0xF0
 MAX_ADDRESS = 0xEF
 REPLY = 0x80
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1
 MAX_SYNC_SERVOS = (MAX_PAYLOAD - 2) // 5
+DEFAULT_PROBE_ADDRESS = 4
+"""The inspection probe's board in the pipebot configuration (``[microservo] probe_id``)."""
+PROBE_FULL_SCALE = 0xFFFF
+"""READ_PROBE's reading on the wire: 0 … 65535 ↔ 0.0 … 1.0."""
 
 
 class MicroServoCodecError(CodecError):
@@ -66,6 +72,8 @@ class Cmd(IntEnum):
     CLEAR_FAULTS = 0x06
     STOP = 0x07
     SET_ADDRESS = 0x08
+    READ_PROBE = 0x09
+    """v1.1: the inspection probe's latest sample (probe boards only)."""
     NAK = 0x7F
     """Only as a reply: the request was refused."""
 
@@ -110,6 +118,18 @@ class JointKind(IntEnum):
     """Positions in µrad."""
     LINEAR = 1
     """Positions in µm."""
+    PROBE = 2
+    """v1.1: the inspection probe board, no actuator; its PING range is 0 … 0."""
+
+
+class ProbeFlags(IntFlag):
+    """READ_PROBE's flags byte."""
+
+    NONE = 0
+    CONTACT = 0x01
+    """The probe head touches a surface."""
+    VALID = 0x02
+    """The reading is a real sample (clear while the head is unplugged or faulty)."""
 
 
 class NakReason(IntEnum):
@@ -279,6 +299,30 @@ class SetAddress:
         return Frame(self.addr, self.command, self.seq, _pack("B", self.new_addr))
 
 
+@dataclass(frozen=True, slots=True)
+class ReadProbe:
+    """v1.1: the probe board's latest sample."""
+
+    addr: int
+    seq: int = 0
+    command = Cmd.READ_PROBE
+
+    def to_frame(self) -> Frame:
+        _addr(self.addr)
+        return Frame(self.addr, self.command, self.seq)
+
+
+def probe_reading_to_wire(reading: float) -> int:
+    """0.0 … 1.0 → 0 … 65535 (clipped; NaN reads 0)."""
+    if not reading > 0.0:
+        return 0
+    return round(min(1.0, reading) * PROBE_FULL_SCALE)
+
+
+def probe_reading_from_wire(raw: int) -> float:
+    return raw / PROBE_FULL_SCALE
+
+
 # replies ---------------------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class StatusReply:
@@ -340,6 +384,25 @@ class StateReply:
 
 
 @dataclass(frozen=True, slots=True)
+class ProbeReply:
+    """v1.1: status u16, reading u16 (0 … 65535 ↔ 0 … 1), flags u8, counter u32."""
+
+    addr: int
+    status: int
+    reading: int
+    flags: int
+    """:class:`ProbeFlags`; reserved bits are kept as received."""
+    counter: int
+    """Samples taken since power-up, wrapping at 2³²; unchanged means no new sample."""
+    seq: int = 0
+    command = Cmd.READ_PROBE
+
+    def to_frame(self) -> Frame:
+        payload = _pack("HHBI", self.status, self.reading, self.flags, self.counter)
+        return Frame(self.addr, REPLY | Cmd.READ_PROBE, self.seq, payload)
+
+
+@dataclass(frozen=True, slots=True)
 class Nak:
     addr: int
     status: int
@@ -353,8 +416,10 @@ class Nak:
         return Frame(self.addr, REPLY | Cmd.NAK, self.seq, payload)
 
 
-Request = Ping | SetGoal | SyncGoal | ReadState | SetTorque | ClearFaults | Stop | SetAddress
-Reply = StatusReply | PingReply | StateReply | Nak
+Request = (
+    Ping | SetGoal | SyncGoal | ReadState | SetTorque | ClearFaults | Stop | SetAddress | ReadProbe
+)
+Reply = StatusReply | PingReply | StateReply | ProbeReply | Nak
 Message = Request | Reply
 
 
@@ -419,6 +484,9 @@ def decode(frame: Frame) -> Message:
         if c == Cmd.SET_ADDRESS:
             need(1, True)
             return SetAddress(a, p[0], s)
+        if c == Cmd.READ_PROBE:
+            need(0, True)
+            return ReadProbe(a, s)
         raise UnknownCommand("NAK is not a request", raw())
     if c in _STATUS_ONLY:
         need(2, False)
@@ -434,6 +502,10 @@ def decode(frame: Frame) -> Message:
         need(12, False)
         st, pos, vel, cur = struct.unpack_from("<Hiih", p)
         return StateReply(a, st, pos, vel, cur, s)
+    if c == Cmd.READ_PROBE:
+        need(9, False)
+        st, reading, flags, counter = struct.unpack_from("<HHBI", p)
+        return ProbeReply(a, st, reading, flags, counter, s)
     if c == Cmd.NAK:
         need(4, False)
         st, rejected, reason = struct.unpack_from("<HBB", p)

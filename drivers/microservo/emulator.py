@@ -1,4 +1,4 @@
-"""The micro-servo chain (wrist roll, wrist pitch, linear guide), byte-exact to the v1.0 spec.
+"""The micro-servo chain (wrist roll, wrist pitch, linear guide, probe), byte-exact to spec v1.1.
 
 Each board: a trapezoidal desired trajectory that reaches the goal at the end of
 the playtime (25 % of it accelerating, 25 % braking; stretched when the top speed
@@ -13,16 +13,24 @@ CLEAR_FAULTS.
 Stepping: a World participant, like the HerkuleX emulator — ``world.add(emulator)``
 and the launcher's physics loop calls :meth:`MicroServoEmulator.step`; positions
 go to ``world.joint(name)`` in rad (rotary) or m (linear guide).
+
+The inspection probe's board (:class:`ProbeSim`, v1.1) samples at ``sample_rate_hz``
+while stepped: its ``sense`` callable says what the head reads and whether it
+touches a surface (the HIL wires ``pipebotd.hil.inspection.probe_sense``: the TCP
+from the world's vehicle and joints, against the defects of the world's pipes).
+Fault switches beyond the common ones: ``probe_unplugged`` (the board answers with
+SENSOR_FAULT latched and VALID clear, its counter stops) and ``probe_noise`` (the
+standard deviation of Gaussian noise added to each reading).
 """
 
 from __future__ import annotations
 
 import math
 import random
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from drivers.common.emulator import ByteEmulator
+from drivers.common.emulator import ByteEmulator, FaultSwitches
 from drivers.herkulex.emulator import JointLike, JointStore
 from drivers.microservo.codec import (
     BROADCAST,
@@ -43,6 +51,9 @@ from drivers.microservo.codec import (
     NakReason,
     Ping,
     PingReply,
+    ProbeFlags,
+    ProbeReply,
+    ReadProbe,
     ReadState,
     Reply,
     SetAddress,
@@ -56,9 +67,22 @@ from drivers.microservo.codec import (
     TorqueMode,
     UnknownCommand,
     decode,
+    probe_reading_to_wire,
 )
 
 FIRMWARE_VERSION = 0x0100
+PROBE_FIRMWARE_VERSION = 0x0101
+
+ProbeSense = Callable[[], tuple[float, bool]]
+"""What the probe head senses now: (reading 0…1, in contact)."""
+
+
+@dataclass
+class MicroServoFaults(FaultSwitches):
+    probe_unplugged: bool = False
+    """The probe head is disconnected from its board: no valid samples, SENSOR_FAULT."""
+    probe_noise: float = 0.0
+    """Standard deviation of Gaussian noise added to every reading (0…1 units)."""
 
 
 @dataclass
@@ -221,6 +245,58 @@ class MicroServoSim:
         )
 
 
+@dataclass
+class ProbeSim:
+    """The inspection probe's board: no actuator, a sample every 1/``sample_rate_hz``."""
+
+    addr: int
+    sense: ProbeSense | None = None
+    """None: a probe in free air (reads 0, no contact)."""
+    sample_rate_hz: float = 200.0
+    reading: float = 0.0
+    contact: bool = False
+    valid: bool = False
+    """No sample yet at power-up."""
+    counter: int = 0
+    latched: Status = Status.RESET
+    _due_s: float = 0.0
+
+    @property
+    def status(self) -> int:
+        return int(self.latched)
+
+    @property
+    def flags(self) -> int:
+        f = ProbeFlags.NONE
+        if self.valid:
+            f |= ProbeFlags.VALID
+            if self.contact:
+                f |= ProbeFlags.CONTACT
+        return int(f)
+
+    def step(self, dt_s: float, faults: MicroServoFaults, rng: random.Random) -> None:
+        self._due_s += dt_s
+        n = math.floor(self._due_s * self.sample_rate_hz)
+        if n <= 0:
+            return
+        self._due_s -= n / self.sample_rate_hz
+        if faults.probe_unplugged:
+            self.latched |= Status.SENSOR_FAULT
+            self.valid, self.reading, self.contact = False, 0.0, False
+            return
+        reading, contact = self.sense() if self.sense is not None else (0.0, False)
+        if faults.probe_noise > 0:
+            reading += rng.gauss(0.0, faults.probe_noise)
+        self.reading = min(1.0, max(0.0, reading))
+        self.contact = contact
+        self.valid = True
+        self.counter = (self.counter + n) & 0xFFFFFFFF
+
+    def reply(self, seq: int) -> ProbeReply:
+        wire = probe_reading_to_wire(self.reading) if self.valid else 0
+        return ProbeReply(self.addr, self.status, wire, self.flags, self.counter, seq)
+
+
 class MicroServoEmulator(ByteEmulator):
     name = "microservo"
 
@@ -229,9 +305,14 @@ class MicroServoEmulator(ByteEmulator):
         servos: Sequence[MicroServoSim],
         world: JointStore | None = None,
         rng: random.Random | None = None,
+        probe: ProbeSim | None = None,
     ) -> None:
         super().__init__(rng)
+        self.faults: MicroServoFaults = MicroServoFaults()
+        self.probe = probe
         self.servos = {s.addr: s for s in servos}
+        if probe is not None and probe.addr in self.servos:
+            raise ValueError(f"probe address {probe.addr} is a servo's")
         self.world = world
         self._local: dict[str, _FreeJoint] = {}
         self.reader = FrameReader()
@@ -248,23 +329,32 @@ class MicroServoEmulator(ByteEmulator):
     def step(self, world: JointStore | None, dt_s: float) -> None:
         for s in list(self.servos.values()):
             s.step(self._joint(world, s.joint), dt_s)
+        if self.probe is not None:
+            self.probe.step(dt_s, self.faults, self.rng)
+
+    def _addresses(self) -> set[int]:
+        return set(self.servos) | ({self.probe.addr} if self.probe is not None else set())
 
     def feed(self, data: bytes) -> None:
         for item in self.reader.feed(data):
             if isinstance(item, BadCrc):
                 for s in self.servos.values():  # every board hears the line
                     s.latched |= Status.RX_ERROR
+                if self.probe is not None:
+                    self.probe.latched |= Status.RX_ERROR
             elif isinstance(item, Frame) and not item.is_reply:
                 self.requests_seen += 1
                 self._handle(item)
 
     def _handle(self, frame: Frame) -> None:
         target = self.servos.get(frame.addr)
+        probe = self.probe if self.probe is not None and self.probe.addr == frame.addr else None
         try:
             msg = decode(frame)
         except (UnknownCommand, BadLength, MicroServoCodecError) as exc:
-            if target is not None:
-                target.latched |= Status.RX_ERROR
+            board = target if target is not None else probe
+            if board is not None:
+                board.latched |= Status.RX_ERROR
                 reason = (
                     NakReason.UNKNOWN_COMMAND
                     if isinstance(exc, UnknownCommand)
@@ -272,7 +362,12 @@ class MicroServoEmulator(ByteEmulator):
                     if isinstance(exc, BadLength)
                     else NakReason.BAD_VALUE
                 )
-                self._reply(Nak(target.addr, target.status, frame.command, reason, frame.seq))
+                self._reply(Nak(frame.addr, board.status, frame.command, reason, frame.seq))
+            return
+        if probe is not None:
+            probe_reply = self._execute_probe(probe, msg)
+            if probe_reply is not None:
+                self._reply(probe_reply)
             return
         if isinstance(msg, SyncGoal):
             for addr, goal_u in msg.goals:
@@ -283,6 +378,8 @@ class MicroServoEmulator(ByteEmulator):
         if frame.addr == BROADCAST:
             for s in self.servos.values():
                 self._execute(s, msg)
+            if self.probe is not None and isinstance(msg, ClearFaults):
+                self.probe.latched &= ~LATCHED
             return
         if target is not None:
             reply = self._execute(target, msg)
@@ -292,8 +389,43 @@ class MicroServoEmulator(ByteEmulator):
     def _reply(self, reply: Reply) -> None:
         self.send(reply.to_frame().to_bytes())
 
+    def _execute_probe(self, p: ProbeSim, msg: Message) -> Reply | None:
+        seq = getattr(msg, "seq", 0)
+        if isinstance(msg, ReadProbe):
+            return p.reply(seq)
+        if isinstance(msg, Ping):
+            kind = JointKind.PROBE
+            return PingReply(
+                p.addr,
+                p.status,
+                PROTOCOL_MAJOR,
+                PROTOCOL_MINOR,
+                kind,
+                PROBE_FIRMWARE_VERSION,
+                0,
+                0,
+                seq,
+            )
+        if isinstance(msg, ClearFaults):
+            p.latched &= ~LATCHED
+            return StatusReply(p.addr, Cmd.CLEAR_FAULTS, p.status, seq)
+        if isinstance(msg, Stop):
+            return StatusReply(p.addr, Cmd.STOP, p.status, seq)
+        if isinstance(msg, SetAddress):
+            if msg.new_addr in self._addresses() and msg.new_addr != p.addr:
+                return Nak(p.addr, p.status, Cmd.SET_ADDRESS, NakReason.BAD_VALUE, seq)
+            reply = StatusReply(p.addr, Cmd.SET_ADDRESS, p.status, seq)
+            p.addr = msg.new_addr
+            return reply
+        if isinstance(msg, SyncGoal):
+            return None  # a broadcast-only command; the probe has no goal in it anyway
+        # SET_GOAL, READ_STATE, TORQUE: a board without an actuator does not know them
+        return Nak(p.addr, p.status, msg.command, NakReason.UNKNOWN_COMMAND, seq)
+
     def _execute(self, s: MicroServoSim, msg: Message) -> Reply | None:
         seq = getattr(msg, "seq", 0)
+        if isinstance(msg, ReadProbe):
+            return Nak(s.addr, s.status, Cmd.READ_PROBE, NakReason.UNKNOWN_COMMAND, seq)
         if isinstance(msg, Ping):
             return PingReply(
                 s.addr,
@@ -324,7 +456,7 @@ class MicroServoEmulator(ByteEmulator):
             s.hold()
             return StatusReply(s.addr, Cmd.STOP, s.status, seq)
         if isinstance(msg, SetAddress):
-            if msg.new_addr in self.servos and msg.new_addr != s.addr:
+            if msg.new_addr in self._addresses() and msg.new_addr != s.addr:
                 return Nak(s.addr, s.status, Cmd.SET_ADDRESS, NakReason.BAD_VALUE, seq)
             reply = StatusReply(s.addr, Cmd.SET_ADDRESS, s.status, seq)
             del self.servos[s.addr]

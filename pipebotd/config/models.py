@@ -86,6 +86,8 @@ class MicroServoBus(Section):
         "wrist_pitch": 2,
         "linear_guide": 3,
     }
+    probe_id: Annotated[int, Field(ge=1, le=0xEF)] = 4
+    """The inspection probe's board on the same chain (protocol v1.1, READ_PROBE)."""
 
 
 class RollingBase(Section):

@@ -15,9 +15,10 @@ from drivers.autopilot.emulator import Guidance, Px4Emulator
 from drivers.common.emulator import ByteEmulator
 from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
 from drivers.leica.emulator import StationModel, TotalStationEmulator
-from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim
+from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim, ProbeSim
 from drivers.rolling_base.emulator import RollingBaseEmulator
 from pipebotd.config.models import HerkulexBus, MicroServoBus, RobotGeometry
+from pipebotd.hil.inspection import probe_sense
 from pipebotd.hil.multirotor import Hexarotor, HexarotorParams
 from pipebotd.hil.world import World
 
@@ -94,9 +95,13 @@ def autopilot_device(world: World, options: HilOptions) -> UdpDevice:
 
 
 def _arm_buses(world: World, rng: random.Random) -> list[Device]:
-    """The arm's two chains, IDs as in the config defaults; servos are world participants."""
+    """The arm's two chains, IDs as in the config defaults; servos are world participants.
+
+    The micro-servo chain also carries the inspection probe's board, which reads the
+    world's defects at the TCP (``pipebotd.hil.inspection.probe_sense``)."""
     herkulex_ids: dict[str, int] = HerkulexBus.model_fields["ids"].default
     micro_ids: dict[str, int] = MicroServoBus.model_fields["ids"].default
+    probe_id: int = MicroServoBus.model_fields["probe_id"].default
     herkulex = HerkulexEmulator(
         [ServoSim(sid, name) for name, sid in herkulex_ids.items()],
         world,
@@ -111,6 +116,7 @@ def _arm_buses(world: World, rng: random.Random) -> list[Device]:
         ],
         world,
         random.Random(rng.getrandbits(32)),
+        probe=ProbeSim(probe_id, sense=lambda: probe_sense(world)),
     )
     world.add(herkulex)
     world.add(micro)

@@ -4,17 +4,65 @@ The probe reads 0 on sound pipe surface and rises towards 1 as it passes over a
 configured defect (a Gaussian bump of the defect's size). Readings are only
 meaningful in contact, i.e. when the TCP is within a few millimetres of a pipe
 surface; off the surface the probe reads 0.
+
+Where the probe is: :func:`tcp_position_e` from the world's vehicle pose and the
+arm's joints as the servo emulators store them (``linear_guide`` in m,
+``shoulder_pitch``, ``shoulder_yaw``, ``elbow`` in rad), through the arm's own
+kinematics (Eq. 8) and frames (Eq. 12). :func:`probe_sense` is what the
+micro-servo emulator's probe board samples.
 """
 
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 
-from pipebotd.hil.world import ArrayGeometry, Vec
+from pipebotd.config.models import ArmControl
+from pipebotd.control.arm import GUIDE, ArmGeometry, ArmKinematics
+from pipebotd.frames import point_0_to_e
+from pipebotd.hil.world import ArrayGeometry, Vec, World
 
 CONTACT_TOLERANCE_M = 0.02
+
+
+@cache
+def _default_arm() -> tuple[ArmKinematics, tuple[float, float, float]]:
+    cfg = ArmControl()
+    base = cfg.arm_base_b_m
+    return ArmKinematics(ArmGeometry.from_config(cfg)), (base[0], base[1], base[2])
+
+
+def tcp_position_e(world: World, arm: ArmControl | None = None) -> Vec:
+    """The TCP (the wrist centre, Eq. 8) in {E} for the world's vehicle pose and joints.
+
+    ``arm`` defaults to ``ArmControl()``, the configuration the daemon's controllers use.
+    """
+    if arm is None:
+        kin, base = _default_arm()
+    else:
+        b = arm.arm_base_b_m
+        kin, base = ArmKinematics(ArmGeometry.from_config(arm)), (b[0], b[1], b[2])
+    tcp_0 = kin.fk(
+        world.joint(GUIDE).position,
+        world.joint("shoulder_pitch").position,
+        world.joint("shoulder_yaw").position,
+        world.joint("elbow").position,
+    )
+    v = world.vehicle
+    return point_0_to_e(tcp_0, v.position_e, v.rpy_rad, base)
+
+
+def probe_contact(arrays: list[ArrayGeometry], tcp_e: Vec) -> bool:
+    """The probe head touches (or is pressed into) a pipe of any array."""
+    return any(distance_to_surface(g, tcp_e) <= CONTACT_TOLERANCE_M for g in arrays)
+
+
+def probe_sense(world: World, arm: ArmControl | None = None) -> tuple[float, bool]:
+    """(reading 0…1, contact) of the probe at the world's TCP: the emulated sensor."""
+    tcp = tcp_position_e(world, arm)
+    return probe_reading(world.arrays, tcp), probe_contact(world.arrays, tcp)
 
 
 def defect_position_e(g: ArrayGeometry, pipe: int, x_m: float, angle_deg: float) -> Vec:
