@@ -9,6 +9,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import drivers.microservo.emulator as emulator_module
@@ -16,9 +17,11 @@ from drivers.common.sink import DeviceEvent, RawFrame
 from drivers.microservo.client import (
     MicroServoBus,
     MicroServoNotConnected,
+    MicroServoProbeFault,
     MicroServoRefused,
     MicroServoTimeout,
     MicroServoVersionError,
+    ProbeSample,
 )
 from drivers.microservo.codec import (
     BROADCAST,
@@ -29,12 +32,17 @@ from drivers.microservo.codec import (
     Status,
     decode,
 )
-from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim
+from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim, ProbeSim
+from pipebotd.config.models import ArmControl, RobotGeometry
 from pipebotd.config.scenario import Scenario
+from pipebotd.control.arm import ArmGeometry, ArmKinematics
+from pipebotd.frames import point_e_to_0
+from pipebotd.hil.inspection import defect_position_e, probe_sense, tcp_position_e
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 
 JOINTS = {"wrist_roll": 1, "wrist_pitch": 2, "linear_guide": 3}
+PROBE = 4
 
 
 @dataclass
@@ -82,6 +90,7 @@ async def chain(
             MicroServoSim.linear_guide(3),
         ],
         world,
+        probe=ProbeSim(PROBE, sense=lambda: probe_sense(world)),
     )
     world.add(emu)
     port = PtyPort("microservo", emu, directory, 115200)
@@ -95,6 +104,7 @@ async def chain(
         retries=retries,
         joints=JOINTS,
         reconnect_interval_s=0.05,
+        probe_addr=PROBE,
     )
     tasks = [asyncio.create_task(bus.run()), asyncio.create_task(physics(world))]
     try:
@@ -345,3 +355,132 @@ async def test_stop_holds_where_the_joint_is(hil_dir: Path, paper_scenario: Scen
         assert s.position == pytest.approx(held, abs=0.02) and s.in_position
         await c.bus.torque(1, "brake")
         assert (await c.bus.read_state(1)).flags & Status.BRAKE
+
+
+# ----------------------------------------------------------------- the inspection probe
+ARM = ArmControl()
+KIN = ArmKinematics(ArmGeometry.from_config(ARM))
+
+
+def rest_on_array_1(world: World, x_e: float) -> None:
+    """The vehicle resting on array-1's centre line, facing along the pipes (East)."""
+    v = world.vehicle
+    v.position_e[:] = [x_e, 4.0, 1.5 + RobotGeometry().base_height_m]
+    v.rpy_rad[:] = [0.0, 0.0, 0.0]
+    v.contact, v.array_index = "array", 0
+
+
+def place_shoulder_joints(world: World, q: tuple[float, float, float]) -> None:
+    """What the HerkuleX emulator would have written: rad, by joint name."""
+    for name, value in zip(("shoulder_pitch", "shoulder_yaw", "elbow"), q, strict=True):
+        world.joint(name).position = value
+
+
+async def guide_to(bus: MicroServoBus, d0: float) -> None:
+    """The linear guide moved over the bus (the emulator owns its world joint)."""
+    await bus.torque(JOINTS["linear_guide"], "on")
+    await bus.set_goal(JOINTS["linear_guide"], d0, 0.5)
+    async with asyncio.timeout(3.0):
+        while True:
+            await asyncio.sleep(0.05)
+            s = await bus.read_state(JOINTS["linear_guide"])
+            if s.in_position and abs(s.position - d0) < 0.0005:
+                return
+
+
+async def test_probe_reads_the_configured_defect(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario) as c:
+        world, bus = c.world, c.bus
+        ping = await bus.ping(PROBE)
+        assert ping.kind == JointKind.PROBE and (ping.protocol_major, ping.protocol_minor) == (1, 1)
+        # Arm hanging, vehicle on the ground at home: free air.
+        far = await bus.read_probe()
+        assert far.reading == 0.0 and not far.contact
+        # On array-1, the shoulder over the gap between pipes 1 and 2 (Y_P = +0.15),
+        # contour_x0 behind the defect; the TCP on the defect (pipe 1, x 1.51, 270°).
+        g = world.arrays[0]
+        defect = paper_scenario.arrays[0].defects[0]
+        target_e = defect_position_e(g, defect.pipe, defect.x_m, defect.angle_deg)
+        x_v = float(target_e[0]) - ARM.arm_base_b_m[0] - ARM.contour_x0_m
+        rest_on_array_1(world, x_v)
+        d0 = 0.15
+        v = world.vehicle
+        target_0 = point_e_to_0(target_e, v.position_e, v.rpy_rad, ARM.arm_base_b_m)
+        place_shoulder_joints(world, KIN.ik(target_0, d0))
+        await guide_to(bus, d0)
+        assert float(np.linalg.norm(tcp_position_e(world) - target_e)) < 0.001
+        await asyncio.sleep(0.02)  # a fresh sample at the new pose
+        on = await bus.read_probe()
+        assert on.reading > 0.5 and on.contact
+        await asyncio.sleep(0.05)
+        again = await bus.read_probe()
+        assert again.counter - on.counter >= 5  # 200 Hz sampling: ≈ 10 in 50 ms
+        assert again.t_mono_ns > on.t_mono_ns and again.reading > 0.5
+        # Same arm pose 1.01 m back along the pipe: sound surface, in contact, reads ~0.
+        rest_on_array_1(world, x_v - 1.01)
+        await asyncio.sleep(0.02)
+        sound = await bus.read_probe()
+        assert sound.contact and sound.reading < 0.01
+        # Lowered 10 cm, below the pipe: no contact, reads 0.
+        world.vehicle.position_e[2] -= 0.1
+        await asyncio.sleep(0.02)
+        below = await bus.read_probe()
+        assert not below.contact and below.reading == 0.0
+        probes = [m for t, m in c.rec.messages if t == "microservo/probe"]
+        assert probes == [far, on, again, sound, below]
+        assert all(isinstance(m, ProbeSample) for m in probes)
+
+
+async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=2) as c:
+        bus, emu = c.bus, c.emulator
+        assert (await bus.read_probe()).status & Status.RESET
+        await bus.clear_faults(PROBE)
+        # The head unplugged: the board answers, flags the sample invalid; not retried.
+        emu.faults.update({"probe_unplugged": True})
+        await asyncio.sleep(0.02)
+        seen = emu.requests_seen
+        with pytest.raises(MicroServoProbeFault) as info:
+            await bus.read_probe()
+        assert info.value.status & Status.SENSOR_FAULT
+        assert emu.requests_seen == seen + 1
+        assert c.rec.events("probe_fault")
+        stopped = emu.probe.counter if emu.probe is not None else -1
+        await asyncio.sleep(0.03)
+        assert emu.probe is not None and emu.probe.counter == stopped
+        # Plugged back: samples again, SENSOR_FAULT latched until CLEAR_FAULTS.
+        emu.faults.update({"probe_unplugged": False})
+        await asyncio.sleep(0.02)
+        s = await bus.read_probe()
+        assert s.status & Status.SENSOR_FAULT and s.counter > stopped
+        assert not (await bus.clear_faults(PROBE)) & Status.SENSOR_FAULT
+        # Noise: readings scatter in [0, 1] even in free air.
+        emu.faults.update({"probe_noise": 0.05})
+        readings = []
+        for _ in range(20):
+            await asyncio.sleep(0.006)
+            readings.append((await bus.read_probe()).reading)
+        assert max(readings) > 0.0 and all(0.0 <= r <= 1.0 for r in readings)
+        emu.faults.update({"probe_noise": 0.0})
+        # Dropped replies: retried, then a timeout.
+        emu.faults.update({"drop_reply_prob": 1.0})
+        seen = emu.requests_seen
+        with pytest.raises(MicroServoTimeout):
+            await bus.read_probe()
+        assert emu.requests_seen == seen + 3
+        emu.faults.update({"drop_reply_prob": 0.0})
+        # A corrupted reply is retried.
+        emu.faults.update({"corrupt_next": 1})
+        retries = bus.retries_done
+        await bus.read_probe()
+        assert bus.retries_done == retries + 1
+        # A servo knows no READ_PROBE; the probe knows no READ_STATE.
+        bus.probe_addr = 1
+        with pytest.raises(MicroServoRefused) as refused:
+            await bus.read_probe()
+        assert refused.value.nak.reason == NakReason.UNKNOWN_COMMAND
+        bus.probe_addr = PROBE
+        with pytest.raises(MicroServoRefused):
+            await bus.read_state(PROBE)
+        with pytest.raises(MicroServoRefused):
+            await bus.set_address(1, PROBE)  # taken by the probe

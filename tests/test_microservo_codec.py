@@ -1,4 +1,4 @@
-"""Micro-servo protocol v1.0 codec: CRC, the spec's examples, round trips, reassembly, fuzz."""
+"""Micro-servo protocol v1.1 codec: CRC, the spec's examples, round trips, reassembly, fuzz."""
 
 from __future__ import annotations
 
@@ -27,6 +27,9 @@ from drivers.microservo.codec import (
     NakReason,
     Ping,
     PingReply,
+    ProbeFlags,
+    ProbeReply,
+    ReadProbe,
     ReadState,
     SetAddress,
     SetGoal,
@@ -39,6 +42,8 @@ from drivers.microservo.codec import (
     crc16,
     decode,
     decode_bytes,
+    probe_reading_from_wire,
+    probe_reading_to_wire,
     to_bytes,
 )
 
@@ -87,6 +92,65 @@ def test_spec_example_values() -> None:
     assert to_bytes(nak) == ex["NAK from 1: SET_GOAL refused, torque off (RESET flag set)"]
 
 
+def test_spec_probe_examples() -> None:
+    ex = {d.strip(): bytes.fromhex(h) for d, h in spec_examples()}
+    assert to_bytes(ReadProbe(4, 13)) == ex["READ_PROBE to the probe 4, seq 13"]
+    assert decode_bytes(ex["READ_PROBE to the probe 4, seq 13"]) == ReadProbe(4, 13)
+    ok = decode_bytes(ex["READ_PROBE reply from 4: reading 0.75, contact, valid, sample 1234"])
+    assert ok == ProbeReply(4, 0, 49151, ProbeFlags.CONTACT | ProbeFlags.VALID, 1234, 13)
+    assert isinstance(ok, ProbeReply)
+    assert probe_reading_from_wire(ok.reading) == pytest.approx(0.75, abs=1 / 65535)
+    # the frame byte for byte as §5.1 lays it out
+    raw = ex["READ_PROBE reply from 4: reading 0.75, contact, valid, sample 1234"]
+    assert len(raw) == 17 and raw[3] == 0x89 and raw[5] == 9
+    assert int.from_bytes(raw[8:10], "little") == 49151 and raw[10] == 0x03
+    assert int.from_bytes(raw[11:15], "little") == 1234
+    bad = decode_bytes(ex["READ_PROBE reply from 4: head unplugged (SENSOR_FAULT), sample 1234"])
+    assert bad == ProbeReply(4, 0x0080, 0, 0, 1234, 14)
+    ping = decode_bytes(ex["PING reply from 4: probe, v1.1, firmware 1.1, RESET"])
+    assert ping == PingReply(4, 0x0400, 1, 1, JointKind.PROBE, 0x0101, 0, 0, 15)
+    nak = decode_bytes(ex["NAK from 1: READ_PROBE unknown to a servo"])
+    assert nak == Nak(1, 0, Cmd.READ_PROBE, NakReason.UNKNOWN_COMMAND, 16)
+
+
+def test_probe_reading_scale() -> None:
+    assert probe_reading_to_wire(0.0) == 0 and probe_reading_to_wire(1.0) == 0xFFFF
+    assert probe_reading_to_wire(-0.2) == 0 and probe_reading_to_wire(7.0) == 0xFFFF
+    assert probe_reading_to_wire(float("nan")) == 0
+    assert probe_reading_from_wire(0xFFFF) == 1.0
+
+
+@given(st.floats(0.0, 1.0))
+def test_probe_reading_round_trip_within_one_count(x: float) -> None:
+    back = probe_reading_from_wire(probe_reading_to_wire(x))
+    assert abs(back - x) <= 0.5 / 0xFFFF + 1e-12
+
+
+@given(st.integers(1, 0xEF), st.integers(0, 0xFFFF), st.integers(0, 255), st.integers(0, 2**32 - 1))
+def test_probe_reply_round_trip(addr: int, reading: int, flags: int, counter: int) -> None:
+    reply = ProbeReply(addr, 0x0004, reading, flags, counter, 3)
+    data = to_bytes(reply)
+    assert len(data) == 17
+    assert decode_bytes(data) == reply
+
+
+def test_probe_frames_are_strict_requests_lenient_replies() -> None:
+    with pytest.raises(MicroServoCodecError):
+        decode(Frame(4, Cmd.READ_PROBE, 0, b"\x00"))  # a request has no payload
+    with pytest.raises(MicroServoCodecError):
+        decode(Frame(4, 0x80 | Cmd.READ_PROBE, 0, bytes(8)))  # a reply is ≥ 9 bytes
+    f = ProbeReply(4, 1, 2, 3, 4, 5).to_frame()
+    assert decode(Frame(f.addr, f.ctrl, f.seq, f.payload + b"\x01\x02")) == ProbeReply(
+        4, 1, 2, 3, 4, 5
+    )
+    with pytest.raises(MicroServoCodecError):
+        ProbeReply(4, 0, 0x10000, 0, 0).to_frame()
+    with pytest.raises(MicroServoCodecError):
+        ProbeReply(4, 0, 0, 0, 2**32).to_frame()
+    with pytest.raises(MicroServoCodecError):
+        ReadProbe(0).to_frame()
+
+
 addrs = st.integers(1, 0xEF)
 seqs = st.integers(0, 255)
 i32 = st.integers(-(2**31), 2**31 - 1)
@@ -123,6 +187,8 @@ messages = st.one_of(
     ),
     st.builds(StateReply, addrs, u16, i32, i32, st.integers(-32768, 32767), seqs),
     st.builds(Nak, addrs, u16, st.integers(0, 255), st.sampled_from(NakReason), seqs),
+    st.builds(ReadProbe, addrs, seqs),
+    st.builds(ProbeReply, addrs, u16, u16, st.integers(0, 255), st.integers(0, 2**32 - 1), seqs),
 )
 
 
@@ -203,6 +269,8 @@ def test_fuzz_garbage_and_mutations_raise_only_codec_error() -> None:
             StateReply(1, 2, 3, 4, 5, 6),
             SyncGoal(300, ((1, 0), (2, 9)), 4),
             Nak(1, 0, 2, NakReason.TORQUE_OFF, 7),
+            ReadProbe(4, 8),
+            ProbeReply(4, 0, 40000, 3, 123456, 9),
         )
     ]
     reader = FrameReader()

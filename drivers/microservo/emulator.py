@@ -256,7 +256,7 @@ class ProbeSim:
     reading: float = 0.0
     contact: bool = False
     valid: bool = False
-    """No sample yet at power-up."""
+    """Until the first sample (the emulator takes one when it is built)."""
     counter: int = 0
     latched: Status = Status.RESET
     _due_s: float = 0.0
@@ -319,6 +319,8 @@ class MicroServoEmulator(ByteEmulator):
         self.requests_seen = 0
         for s in self.servos.values():
             s.initialise(self._joint(world, s.joint))
+        if probe is not None:  # the board's first sample, at power-up
+            probe.step(1.0 / probe.sample_rate_hz, self.faults, self.rng)
 
     def _joint(self, world: JointStore | None, name: str) -> JointLike:
         store = world if world is not None else self.world
