@@ -91,6 +91,12 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
             )
             assert (await micro.read_state(1)).torque_on
             assert (await micro.read_state(2)).torque_on
+            # the inspection probe shares the micro-servo chain (address 4, v1.1)
+            first = await micro.read_probe()
+            await asyncio.sleep(0.05)
+            probe = await micro.read_probe()
+            assert not probe.contact and probe.reading == 0.0  # parked at home, in free air
+            assert probe.counter > first.counter
         finally:
             for t in tasks:
                 t.cancel()
