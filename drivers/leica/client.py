@@ -107,19 +107,6 @@ class InstrumentInfo:
     firmware_version: tuple[int, int, int]
 
 
-class _Link(SerialLink):
-    """SerialLink tolerant of a transport serial_asyncio already closed (see rolling_base)."""
-
-    def _drop(self) -> None:
-        t = self._transport
-        if t is not None and not t.is_closing():
-            t.abort()
-        self._transport = None
-        self._protocol = None
-        self._connected.clear()
-        self._on_state(False)
-
-
 class TotalStationClient:
     def __init__(
         self,
@@ -154,7 +141,7 @@ class TotalStationClient:
         self.wait_ms = wait_ms
         self.reacquire_interval_s = reacquire_interval_s
         self.max_silent_requests = max_silent_requests
-        self.link = _Link(
+        self.link = SerialLink(
             name,
             url,
             baud,

@@ -120,24 +120,6 @@ _STATE_NAMES: dict[BaseState, StateName] = {
 }
 
 
-class _Link(SerialLink):
-    """SerialLink whose teardown tolerates a transport that serial_asyncio already closed.
-
-    Workaround for the foundation's ``SerialLink._drop``: it calls ``abort()`` on a
-    transport that has lost its connection (its loop is None by then), which raises
-    AttributeError on unplug and on cancel. Remove when drivers/common is fixed.
-    """
-
-    def _drop(self) -> None:
-        t = self._transport
-        if t is not None and not t.is_closing():
-            t.abort()
-        self._transport = None
-        self._protocol = None
-        self._connected.clear()
-        self._on_state(False)
-
-
 class RollingBaseClient:
     def __init__(
         self,
@@ -158,7 +140,7 @@ class RollingBaseClient:
         self.retries = retries
         self.firmware_timeout_ms = round(firmware_timeout_s * 1000)
         self.telemetry_silence_s = telemetry_silence_s
-        self.link = _Link(
+        self.link = SerialLink(
             name,
             url,
             baud,

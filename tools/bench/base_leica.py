@@ -78,8 +78,7 @@ async def echo_baseline(d: Path, size: int, n: int) -> list[float]:
         async with asyncio.timeout(1):
             await got.wait()
         out.append((time.perf_counter_ns() - t0) / 1000)
-    if link._transport is not None:  # not link.close(): see the _Link note in rolling_base
-        link._transport.close()
+    await link.close()
     await asyncio.sleep(0.01)
     port.close()
     return out
