@@ -133,19 +133,9 @@ class ServoReading:
     t_mono_ns: int
 
 
-class ChainLink(SerialLink):
-    """:class:`SerialLink` that survives the loss of a port serial_asyncio already closed.
-
-    ``SerialLink._drop`` aborts the transport; once serial_asyncio has called
-    ``connection_lost`` its ``abort()`` raises (its loop is gone), which would end
-    :meth:`run`. Here the abort is skipped for a transport that is already closing.
-    """
-
-    def _drop(self) -> None:
-        transport = self._transport
-        if transport is not None and transport.is_closing():
-            self._transport = None
-        super()._drop()
+# The chain's link is the foundation's SerialLink (whose _drop skips a transport
+# serial_asyncio already closed); the name stays because the micro-servo client imports it.
+ChainLink = SerialLink
 
 
 class ChainArbiter:
