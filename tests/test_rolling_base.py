@@ -228,6 +228,26 @@ async def test_garbage_and_corruption_are_survived_and_counted(rig: Rig) -> None
     assert rig.events("bad_frame")
 
 
+async def test_recording_is_complete_through_garbage_and_split_frames(rig: Rig) -> None:
+    await rig.client.enable()
+    rig.emu.faults.update({"garbage_next": 30, "split": True})
+    for _ in range(30):
+        await rig.client.command(0.05, 0.0)
+        await asyncio.sleep(0.01)
+    rig.emu.faults.update({"silent": True})  # nothing more is sent: the count settles
+    await asyncio.sleep(0.2)
+    rx = [
+        m
+        for t, m in rig.published
+        if t == "rolling-base/raw" and isinstance(m, RawFrame) and m.direction == "rx"
+    ]
+    # every frame the board sent (ACKs and telemetry) is recorded, decoded, none lost
+    assert rig.emu.replies_sent > 30
+    assert len(rx) == rig.emu.replies_sent
+    assert all(m.note != "bad" for m in rx)
+    assert rig.client.bad_frames == 0
+
+
 async def test_silent_board_times_out_and_is_reported(rig: Rig) -> None:
     rig.emu.faults.update({"silent": True})
     with pytest.raises(RollingBaseTimeout):

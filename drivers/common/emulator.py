@@ -60,6 +60,7 @@ class ByteEmulator:
         self.replies_dropped = 0
         self.bytes_in = 0
         self._pending: set[asyncio.Task[None]] = set()
+        self._wire: asyncio.Lock | None = None  # one reply on the wire at a time
 
     def attach(self, write: Callable[[bytes], None] | None) -> None:
         """Connect (or with ``None`` disconnect) the emulator to its port's write side."""
@@ -88,7 +89,7 @@ class ByteEmulator:
             f.garbage_next -= 1
             data[:0] = bytes(self.rng.randrange(256) for _ in range(self.rng.randint(1, 12)))
         self.replies_sent += 1
-        if f.delay_s <= 0 and not f.split:
+        if f.delay_s <= 0 and not f.split and not self._pending:
             self._raw_write(bytes(data))
             return
         task = asyncio.get_running_loop().create_task(self._deliver_later(bytes(data)))
@@ -98,15 +99,20 @@ class ByteEmulator:
     async def _deliver_later(self, data: bytes) -> None:
         if self.faults.delay_s > 0:
             await asyncio.sleep(self.faults.delay_s)
-        if not self.faults.split:
-            self._raw_write(data)
-            return
-        i = 0
-        while i < len(data):
-            n = self.rng.randint(1, 4)
-            self._raw_write(data[i : i + n])
-            i += n
-            await asyncio.sleep(0.0005)
+        if self._wire is None:
+            self._wire = asyncio.Lock()
+        # A device sends one frame after the other: a split reply is never interleaved
+        # with the next one (periodic telemetry sent while an ACK is still going out).
+        async with self._wire:
+            if not self.faults.split:
+                self._raw_write(data)
+                return
+            i = 0
+            while i < len(data):
+                n = self.rng.randint(1, 4)
+                self._raw_write(data[i : i + n])
+                i += n
+                await asyncio.sleep(0.0005)
 
     def _raw_write(self, data: bytes) -> None:
         if self._write is not None:
