@@ -58,7 +58,7 @@ class RunOptions:
     dry_run: bool = False
     record_dir: Path | None = None
     duration_s: float | None = None
-    """Stop after this long (tests, and the dry-run until the mission exists)."""
+    """Give up after this long (tests): the run ends with exit status 1."""
     hil_ports: dict[str, str] | None = None
     """Use an already running HIL (tests) instead of starting one."""
 
@@ -284,7 +284,11 @@ class Daemon:
                 self.config, self.absent_devices = resolve_hil_ports(self.config, self.hil_ports)
                 if self.absent_devices:
                     log.warning("devices not emulated yet", devices=self.absent_devices)
-            job = main_job or _idle_job
+            if main_job is None:
+                from pipebotd.mission.job import mission_job
+
+                main_job = mission_job
+            job = main_job
             async with asyncio.TaskGroup() as tg:
                 lag = tg.create_task(self._loop_lag_monitor(), name="loop-lag")
                 drops = tg.create_task(self.bus.run_drop_reporter(), name="bus-drops")
@@ -319,16 +323,6 @@ class Daemon:
                     "max": round(s[-1], 3),
                 }
         return RunResult(exit_code, rec_path, self.summary)
-
-
-async def _idle_job(daemon: Daemon) -> int:
-    """Until a mission is configured: run for ``duration_s`` (or until a signal)."""
-    daemon.status("running", "no mission runner configured")
-    if daemon.options.duration_s is not None:
-        await asyncio.sleep(daemon.options.duration_s)
-    else:
-        await asyncio.Event().wait()
-    return 0
 
 
 def run_daemon(

@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--summary-json", type=Path, default=None, help="also write the run summary as JSON"
     )
+    p.add_argument("-v", "--verbose", action="store_true", help="dry-run: print every log line too")
     p.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -83,15 +84,20 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         config = load_config(config_path)
-        logmod.configure(config.logging.level, config.logging.format)
+        if args.dry_run and not args.verbose:
+            # The console shows the mission's progress; warnings and errors come through
+            # on stderr, everything is in the recording's `log` topic.
+            logmod.configure(
+                config.logging.level, "console", stream=sys.stderr, echo_level="warning"
+            )
+        else:
+            logmod.configure(config.logging.level, config.logging.format)
         options = RunOptions(
             config_path=config_path,
             dry_run=args.dry_run,
             record_dir=args.record_dir,
             duration_s=args.duration,
         )
-        if options.dry_run and options.duration_s is None:
-            options.duration_s = 5.0
         result = run_daemon(config, options)
     except ConfigError as exc:
         for line in exc.problems:
@@ -107,6 +113,10 @@ def main(argv: list[str] | None = None) -> int:
 def print_summary(summary: dict[str, object]) -> None:
     print("\n== pipebotd run summary ==")
     for key, value in summary.items():
+        if key == "mission":  # printed in full by the mission job
+            continue
+        if key == "recording" and isinstance(value, list):
+            value = ", ".join(str(v) for v in value)
         print(f"  {key}: {value}")
 
 

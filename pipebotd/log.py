@@ -70,29 +70,94 @@ class BusTee:
 TEE = BusTee()
 
 
+_NUMERIC = {
+    "debug": logging.DEBUG,
+    "info": logging.INFO,
+    "warning": logging.WARNING,
+    "warn": logging.WARNING,
+    "error": logging.ERROR,
+    "critical": logging.CRITICAL,
+    "exception": logging.ERROR,
+}
+
+
+class _EchoFilter:
+    """Drop events below ``level`` from the stream (after the tee: the recording keeps them)."""
+
+    def __init__(self, level: int) -> None:
+        self.level = level
+
+    def __call__(
+        self, logger: Any, method: str, event: MutableMapping[str, Any]
+    ) -> MutableMapping[str, Any]:
+        if _NUMERIC.get(method, logging.INFO) < self.level:
+            raise structlog.DropEvent
+        return event
+
+
+class _StdlibBridge(logging.Handler):
+    """The drivers log through the standard library: hand their records to structlog."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            logger = structlog.get_logger(logger_name=record.name)
+            method = record.levelname.lower()
+            getattr(logger, method if method in _NUMERIC else "info")(record.getMessage())
+        except Exception:  # never let logging take the daemon down
+            self.handleError(record)
+
+
+_BRIDGE = _StdlibBridge()
+
+
+def _mavsdk_log(level: Any, message: str, file: str | None, line: int) -> bool:
+    """MAVSDK's C++ core logs through this callback (from its own threads)."""
+    method = {0: "debug", 1: "info", 2: "warning", 3: "error"}.get(int(level), "info")
+    getattr(structlog.get_logger(logger_name="mavsdk"), method)(message)
+    return True  # handled: no raw print to stdout
+
+
+def route_mavsdk_log() -> None:
+    try:
+        from mavsdk.logging import log_subscribe
+    except ImportError:  # an older mavsdk without the callback: it prints itself
+        return
+    log_subscribe(_mavsdk_log)
+
+
 def configure(
-    level: str = "info", fmt: Literal["auto", "json", "console"] = "auto", stream: Any = None
+    level: str = "info",
+    fmt: Literal["auto", "json", "console"] = "auto",
+    stream: Any = None,
+    echo_level: str | None = None,
 ) -> None:
+    """``echo_level``: print only events at or above it (all still reach the recording)."""
     stream = stream or sys.stdout
     use_json = fmt == "json" or (fmt == "auto" and not stream.isatty())
     renderer: Any = (
         structlog.processors.JSONRenderer() if use_json else structlog.dev.ConsoleRenderer()
     )
+    processors: list[Any] = [
+        structlog.contextvars.merge_contextvars,
+        structlog.processors.add_log_level,
+        structlog.processors.TimeStamper(fmt="iso", utc=True),
+        TEE,
+    ]
+    if echo_level is not None:
+        processors.append(_EchoFilter(_NUMERIC.get(echo_level, logging.WARNING)))
+    processors += [structlog.processors.format_exc_info, renderer]
+    numeric = getattr(logging, level.upper(), logging.INFO)
     structlog.configure(
-        processors=[
-            structlog.contextvars.merge_contextvars,
-            structlog.processors.add_log_level,
-            structlog.processors.TimeStamper(fmt="iso", utc=True),
-            TEE,
-            structlog.processors.format_exc_info,
-            renderer,
-        ],
-        wrapper_class=structlog.make_filtering_bound_logger(
-            getattr(logging, level.upper(), logging.INFO)
-        ),
+        processors=processors,
+        wrapper_class=structlog.make_filtering_bound_logger(numeric),
         logger_factory=structlog.PrintLoggerFactory(stream),
         cache_logger_on_first_use=False,
     )
+    root = logging.getLogger()
+    if _BRIDGE not in root.handlers:
+        root.addHandler(_BRIDGE)
+    root.setLevel(numeric)
+    route_mavsdk_log()
 
 
 def get_logger(name: str = "pipebotd") -> Any:

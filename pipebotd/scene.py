@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -13,6 +14,7 @@ from pipebotd.foxglove import (
     FrameTransform,
     FrameTransforms,
     Pose,
+    PoseInFrame,
     Quaternion,
     SceneEntity,
     SceneUpdate,
@@ -93,3 +95,43 @@ def site_frames(scenario: Scenario, t_ns: int) -> FrameTransforms:
             )
         )
     return FrameTransforms(transforms=out)
+
+
+def body_pose(t_ns: int, position_e: Sequence[float], rpy_rad: Sequence[float]) -> PoseInFrame:
+    """{B} in {E} (``vehicle/pose``)."""
+    return PoseInFrame(
+        timestamp=Time.from_ns(t_ns),
+        frame_id=FRAME_E,
+        pose=Pose(
+            position=Vector3(x=position_e[0], y=position_e[1], z=position_e[2]),
+            orientation=Quaternion.from_rpy(rpy_rad[0], rpy_rad[1], rpy_rad[2]),
+        ),
+    )
+
+
+def body_frames(
+    t_ns: int,
+    position_e: Sequence[float],
+    rpy_rad: Sequence[float],
+    arm_base_b: Sequence[float],
+) -> FrameTransforms:
+    """{E}→{B} (the body) and {B}→{0} (the arm's base, axes parallel to {B})."""
+    ts = Time.from_ns(t_ns)
+    return FrameTransforms(
+        transforms=[
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id=FRAME_E,
+                child_frame_id="B",
+                translation=Vector3(x=position_e[0], y=position_e[1], z=position_e[2]),
+                rotation=Quaternion.from_rpy(rpy_rad[0], rpy_rad[1], rpy_rad[2]),
+            ),
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id="B",
+                child_frame_id="0",
+                translation=Vector3(x=arm_base_b[0], y=arm_base_b[1], z=arm_base_b[2]),
+                rotation=Quaternion(),
+            ),
+        ]
+    )

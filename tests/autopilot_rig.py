@@ -109,8 +109,14 @@ async def produce_setpoints(
         await asyncio.sleep(1.0 / rate_hz)
 
 
-async def fly_to(link: AutopilotLink, target: tuple[float, float, float], yaw_rad: float,
-                 timeout_s: float, tolerance_m: float = 0.2, rate_hz: float = 20.0) -> None:
+async def fly_to(
+    link: AutopilotLink,
+    target: tuple[float, float, float],
+    yaw_rad: float,
+    timeout_s: float,
+    tolerance_m: float = 0.2,
+    rate_hz: float = 20.0,
+) -> None:
     """A controller streaming one target until the vehicle is there (or the time is up)."""
     async with asyncio.timeout(timeout_s):
         while True:

@@ -24,8 +24,9 @@ from drivers.autopilot.frames import enu_to_ned, ned_to_enu
 from pipebotd.config.scenario import Scenario
 
 
-async def test_connects_and_reports_a_healthy_landed_px4(paper_scenario: Scenario,
-                                                         udp_port: int) -> None:
+async def test_connects_and_reports_a_healthy_landed_px4(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with flying_rig(paper_scenario, udp_port) as rig:
         link = rig.link
         await wait_until(lambda: link.position is not None and link.battery is not None, 5.0)
@@ -40,13 +41,24 @@ async def test_connects_and_reports_a_healthy_landed_px4(paper_scenario: Scenari
         # MAVSDK asked for the landed state at our rate after creating Action.
         assert rig.px4.intervals_s[245] == pytest.approx(0.2)
         topics = rig.topics()
-        for stream in ("position_velocity_ned", "attitude", "landed_state", "armed",
-                       "flight_mode", "battery", "health", "link", "mavlink", "command"):
+        for stream in (
+            "position_velocity_ned",
+            "attitude",
+            "landed_state",
+            "armed",
+            "flight_mode",
+            "battery",
+            "health",
+            "link",
+            "mavlink",
+            "command",
+        ):
             assert f"autopilot/{stream}" in topics, stream
 
 
-async def test_flies_offboard_and_lands_on_a_pipe_array(paper_scenario: Scenario,
-                                                       udp_port: int) -> None:
+async def test_flies_offboard_and_lands_on_a_pipe_array(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     """Take off, fly a sequence of setpoints, land on array 1's top, disarm."""
     async with flying_rig(paper_scenario, udp_port) as rig:
         link, world = rig.link, rig.world
@@ -75,18 +87,19 @@ async def test_flies_offboard_and_lands_on_a_pipe_array(paper_scenario: Scenario
         v = world.vehicle
         assert v.contact == "array" and v.array_index == 0
         assert v.position_e[2] == pytest.approx(1.5 + rig.airframe.p.base_height_m, abs=1e-6)
-        assert math.dist(ned_to_enu(link.position_ned or (0, 0, 0), home)[:2],
-                         [4.0, 4.0]) < 0.3
+        assert math.dist(ned_to_enu(link.position_ned or (0, 0, 0), home)[:2], [4.0, 4.0]) < 0.3
         await link.disarm()
         assert not rig.px4.armed and not link.armed
         commands = [m for t, m in rig.seen if isinstance(m, CommandRecord)]
         assert [c.command for c in commands if c.result == "SUCCESS"][-1] == "disarm"
         assert {"arm", "takeoff", "offboard_start", "land", "disarm"} <= {
-            c.command for c in commands}
+            c.command for c in commands
+        }
 
 
-async def test_resting_on_the_array_the_base_may_roll_it(paper_scenario: Scenario,
-                                                         udp_port: int) -> None:
+async def test_resting_on_the_array_the_base_may_roll_it(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     """Landed and disarmed, the physics leaves the horizontal pose to the rolling base."""
     async with flying_rig(paper_scenario, udp_port) as rig:
         v = rig.world.vehicle
@@ -99,8 +112,13 @@ async def test_resting_on_the_array_the_base_may_roll_it(paper_scenario: Scenari
         assert v.position_e[0] == pytest.approx(3.7)
         assert v.rpy_rad[2] == pytest.approx(0.05)
         assert v.contact == "array"
-        await wait_until(lambda: rig.link.position is not None  # a sample after the last move
-                         and rig.link.position.east_m > 1.695, 3.0)
+        await wait_until(
+            lambda: (
+                rig.link.position is not None  # a sample after the last move
+                and rig.link.position.east_m > 1.695
+            ),
+            3.0,
+        )
         pos = rig.link.position
         assert isinstance(pos, PositionVelocityNed)
         assert (pos.north_m, pos.east_m) == pytest.approx((2.0, 1.7), abs=0.02)
@@ -122,8 +140,7 @@ async def test_link_loss_and_recovery(paper_scenario: Scenario, udp_port: int) -
         await link.disarm()
 
 
-async def test_heartbeat_loss_alone_is_link_loss(paper_scenario: Scenario,
-                                                 udp_port: int) -> None:
+async def test_heartbeat_loss_alone_is_link_loss(paper_scenario: Scenario, udp_port: int) -> None:
     async with flying_rig(paper_scenario, udp_port) as rig:
         rig.px4.faults.update({"heartbeat_loss": True})
         await wait_until(lambda: not rig.link.link_ok, 6.0)
@@ -161,8 +178,9 @@ async def test_pilot_takeover_stops_commanding(paper_scenario: Scenario, udp_por
         await link.land()
 
 
-async def test_offboard_loss_failsafe_holds_then_lands(paper_scenario: Scenario,
-                                                       udp_port: int) -> None:
+async def test_offboard_loss_failsafe_holds_then_lands(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     """Setpoints stop reaching PX4 (the radio drops): PX4 holds, then lands by itself."""
     params = {"COM_OF_LOSS_T": 0.5, "COM_OBL_HOLD_T": 1.0}
     async with flying_rig(paper_scenario, udp_port, params=params, watchdog_s=30.0) as rig:
@@ -183,8 +201,9 @@ async def test_offboard_loss_failsafe_holds_then_lands(paper_scenario: Scenario,
         await wait_until(lambda: rig.px4.landed, 10.0)
 
 
-async def test_setpoint_watchdog_trips_when_the_producer_stalls(paper_scenario: Scenario,
-                                                                 udp_port: int) -> None:
+async def test_setpoint_watchdog_trips_when_the_producer_stalls(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with flying_rig(paper_scenario, udp_port, watchdog_s=0.4) as rig:
         link = rig.link
         await link.arm()
@@ -204,8 +223,9 @@ async def test_setpoint_watchdog_trips_when_the_producer_stalls(paper_scenario: 
         await link.land()
 
 
-async def test_offboard_rejection_and_unhealthy_arming_raise(paper_scenario: Scenario,
-                                                             udp_port: int) -> None:
+async def test_offboard_rejection_and_unhealthy_arming_raise(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with flying_rig(paper_scenario, udp_port) as rig:
         link = rig.link
         rig.px4.faults.update({"health_failure": True})
@@ -221,8 +241,9 @@ async def test_offboard_rejection_and_unhealthy_arming_raise(paper_scenario: Sce
             await link.start_offboard()
         assert rejected.value.result == "COMMAND_DENIED"
         assert rig.px4.main_mode == MainMode.AUTO
-        failures = [m for t, m in rig.seen
-                    if isinstance(m, CommandRecord) and m.result != "SUCCESS"]
+        failures = [
+            m for t, m in rig.seen if isinstance(m, CommandRecord) and m.result != "SUCCESS"
+        ]
         assert {f.result for f in failures} == {"COMMAND_DENIED"}
 
 
@@ -231,13 +252,15 @@ async def test_low_battery_is_reported(paper_scenario: Scenario, udp_port: int) 
         rig.px4.faults.update({"low_battery": True})
         await wait_until(lambda: rig.link.battery_fraction < 0.15, 4.0)
         texts = [m for t, m in rig.seen if t == "autopilot/status_text"]
-        await wait_until(lambda: any("Low battery" in getattr(m, "text", "")
-                                     for t, m in rig.seen), 2.0)
+        await wait_until(
+            lambda: any("Low battery" in getattr(m, "text", "") for t, m in rig.seen), 2.0
+        )
         assert texts is not None
 
 
-async def test_total_station_fixes_reach_px4_in_ned(paper_scenario: Scenario,
-                                                    udp_port: int) -> None:
+async def test_total_station_fixes_reach_px4_in_ned(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with flying_rig(paper_scenario, udp_port) as rig:
         fix_e = [2.5, 3.0, 0.2]
         n, e, d = enu_to_ned(fix_e, paper_scenario.home_e)
@@ -249,8 +272,9 @@ async def test_total_station_fixes_reach_px4_in_ned(paper_scenario: Scenario,
         assert got == pytest.approx((1.0, 0.5, -0.2), abs=1e-5)
 
 
-async def test_velocity_setpoints_then_return_to_launch(paper_scenario: Scenario,
-                                                        udp_port: int) -> None:
+async def test_velocity_setpoints_then_return_to_launch(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     async with flying_rig(paper_scenario, udp_port, params={"RTL_RETURN_ALT": 2.0}) as rig:
         link, v = rig.link, rig.world.vehicle
         await link.arm()
@@ -272,8 +296,9 @@ async def test_velocity_setpoints_then_return_to_launch(paper_scenario: Scenario
         await wait_until(lambda: not link.armed, 6.0)  # PX4 disarms by itself after landing
 
 
-async def test_link_recovers_when_the_autopilot_reboots(paper_scenario: Scenario,
-                                                        udp_port: int) -> None:
+async def test_link_recovers_when_the_autopilot_reboots(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
     """A new PX4 process (new source port, fresh state) behind the same URL."""
     async with flying_rig(paper_scenario, udp_port) as rig, asyncio.TaskGroup() as tg:
         link = rig.link
@@ -282,9 +307,11 @@ async def test_link_recovers_when_the_autopilot_reboots(paper_scenario: Scenario
         world = rig.world
         from drivers.autopilot.emulator import Guidance, Px4Emulator
         from pipebotd.hil.multirotor import Hexarotor
+
         guidance = Guidance()
-        fresh = Px4Emulator(("127.0.0.1", udp_port), Hexarotor(world, guidance), guidance,
-                            heartbeat_hz=5.0)
+        fresh = Px4Emulator(
+            ("127.0.0.1", udp_port), Hexarotor(world, guidance), guidance, heartbeat_hz=5.0
+        )
         task = tg.create_task(fresh.run())
         try:
             await wait_until(lambda: link.link_ok, 8.0)

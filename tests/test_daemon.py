@@ -92,8 +92,9 @@ async def test_hil_process_serves_ports_and_control(tmp_path: Path) -> None:
         assert (await ctl.request({"cmd": "ping"}))["ok"]
         state = await ctl.request({"cmd": "state"})
         assert state["world"]["contact"] == "ground"
-        # Home at (2, 2, 0) on the ground: the body rests base_height_m above it.
-        home = [2.0, 2.0, RobotGeometry().base_height_m]
+        # Home at (2, 2, 0) on the ground: the body rests on the rollers above it.
+        robot = RobotGeometry()
+        home = [2.0, 2.0, robot.base_height_m + robot.roller_diameter_m / 2]
         assert state["world"]["position_e"] == pytest.approx(home)
         serial = {n: p for n, p in ports.items() if n != "control" and not p.startswith("udp")}
         assert all(Path(p).is_char_device() for p in serial.values()), serial

@@ -268,6 +268,9 @@ class Broken:
     async def status(self) -> OperatorStatus:
         raise ZeroDivisionError("oops")
 
+    async def start(self) -> str:
+        raise RequestRefused("already RUNNING")
+
     async def pause(self) -> str:
         await asyncio.sleep(10)
         return "never"

@@ -25,7 +25,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipebotd.config import load_scenario
-from pipebotd.config.scenario import Scenario
+from pipebotd.config.scenario import PipeArray, Scenario
 from pipebotd.hil.world import ArrayGeometry, site_geometry
 from pipebotd.planning import ROBOT_LANDED_HEIGHT_M, PlanningError, plan_mission
 from pipebotd.planning.cli import plan_cli
@@ -559,7 +559,21 @@ def test_plan_json_round_trips(paper_exact: Plan) -> None:
     again = Plan.model_validate_json(paper_exact.model_dump_json())
     assert again == paper_exact
     roll = next(s for s in paper_exact.segments if s.kind is SegmentKind.ROLL)
-    assert roll.waypoints_p is not None and roll.waypoints_p[0][0] == pytest.approx(0.0)
+    # It starts at the first δ station clear of the array's end (end_margin_m 0.25 m).
+    assert roll.waypoints_p is not None and roll.waypoints_p[0][0] == pytest.approx(0.5)
+
+
+def test_landings_and_rolls_keep_clear_of_the_array_ends(paper_exact: Plan) -> None:
+    for seg in paper_exact.segments:
+        if seg.kind in (SegmentKind.LAND, SegmentKind.ROLL) and seg.array is not None:
+            arr = next(a for a in paper_exact_arrays() if a.name == seg.array)
+            for w in seg.waypoints_e:
+                x_p = w[0] - arr.origin_e[0]  # the paper's arrays run East (yaw 0)
+                assert 0.25 - 1e-9 <= x_p <= arr.length_m - 0.25 + 1e-9, (seg.kind, w)
+
+
+def paper_exact_arrays() -> list[PipeArray]:
+    return scenario("paper-two-arrays").arrays
 
 
 def test_cli_writes_json_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -109,8 +109,9 @@ class TotalStation(Section):
         0.12,
     ]
     """Prism position in the body frame {B} (m), compensated with the attitude."""
-    station_e: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.0, 0.0, 0.0]
-    """Offset added to the instrument's E/N/H to obtain {E} (the instrument's origin in {E})."""
+    station_e: Annotated[list[float], Field(min_length=3, max_length=3)] | None = None
+    """Offset added to the instrument's E/N/H to obtain {E} (the instrument's origin in {E});
+    unset: the scenario's ``total_station_e``."""
     edm_mode: Annotated[int, Field(ge=0, le=14)] = 9
     """TMC_SetEdmMode for tracking: 9 EDM_CONT_FAST (7 EDM_CONT_DYNAMIC also tracks)."""
     wait_ms: Annotated[int, Field(ge=0, le=60000)] = 100
@@ -241,6 +242,14 @@ class ArmControl(Section):
 
 class Mission(Section):
     scenario: Path = Path("config/scenarios/paper-two-arrays.toml")
+    autostart: bool = False
+    """Start once the devices are ready (the dry-run); on the robot wait for `pipebotctl start`."""
+    planner_mode: Literal["exact", "pphr"] = "exact"
+    planner_seed: int | None = None
+    connect_timeout_s: Positive = 30.0
+    """Every device must be up (autopilot armable, station tracking) within this time."""
+    deploy_leg_s: Annotated[float, Field(ge=0.5, le=10.0)] = 2.0
+    """Each leg of the arm's deploy / retrieve sequence (lift, position, rotate, unfold)."""
     on_arm_fault: Literal["continue", "abort"] = "continue"
     low_battery_fraction: Annotated[float, Field(ge=0, le=1)] = 0.25
     phase_timeout_s: Positive = 120.0

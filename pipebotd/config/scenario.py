@@ -117,6 +117,9 @@ class PlannerParams(_Model):
     beta_deg: Annotated[float, Field(gt=0, lt=90)] = 15.0
     e_fly_over_e_roll: Annotated[float, Field(ge=1)] = 3.0
     e_roll_j_per_m: Positive = 40.0
+    end_margin_m: Annotated[float, Field(ge=0)] = 0.25
+    """Landing and rolling stations stay this far from an array's ends: the base must stand
+    on the pipes (the base follower keeps 0.15 m; the rollers' half-wheelbase is 0.11 m)."""
     """Absolute energy per metre rolled (J/m); flying costs e_fly_over_e_roll times more."""
     max_slope_deg: Annotated[float, Field(ge=0, le=45)] = 10.0
     max_iterations: Annotated[int, Field(gt=0)] = 4000

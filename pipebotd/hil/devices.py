@@ -75,9 +75,11 @@ def build_devices(world: World, options: HilOptions, rng: random.Random) -> list
 def autopilot_device(world: World, options: HilOptions) -> UdpDevice:
     """PX4 on UDP: the emulator sends to the port MAVSDK listens on; the hexarotor flies."""
     guidance = Guidance()
-    airframe = Hexarotor(
-        world, guidance, HexarotorParams(base_height_m=RobotGeometry().base_height_m)
-    )
+    # The body rests base_height_m above the roller axes, a roller radius above the surface
+    # (ArmControl.arm_base_b_m's pipe-top depth of 0.198 m assumes the same).
+    robot = RobotGeometry()
+    rest_height_m = robot.base_height_m + robot.roller_diameter_m / 2
+    airframe = Hexarotor(world, guidance, HexarotorParams(base_height_m=rest_height_m))
     world.add(airframe)
     px4 = Px4Emulator(
         ("127.0.0.1", options.mavlink_port),

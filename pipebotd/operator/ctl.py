@@ -1,7 +1,7 @@
 """pipebotctl: the operator's command line for a running pipebotd.
 
     pipebotctl [--socket PATH] [--json] status
-    pipebotctl pause | resume | abort | return-home
+    pipebotctl start | pause | resume | abort | return-home
     pipebotctl base-teleop --speed 0.05 --steering -10 --duration 2
 
 Exit codes: 0 done, 1 refused by the daemon (the reason is printed), 2 usage,
@@ -139,6 +139,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a reply")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sub.add_parser("status", help="phase, position, fix quality, battery and faults")
+    sub.add_parser("start", help="begin the mission (the service waits for this)")
     sub.add_parser("pause", help="hold in the air / stop the rollers and the arm")
     sub.add_parser("resume", help="continue the paused or held phase")
     sub.add_parser("abort", help="land here (or stay on the array) and disarm")

@@ -19,6 +19,7 @@ from pipebotd.mission.task_manager import (
     OperatorResume,
     OperatorReturnHome,
     Rejected,
+    Start,
 )
 from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
 from pipebotd.operator.server import RequestRefused
@@ -57,6 +58,13 @@ class TaskManagerHandler:
 
     async def status(self) -> OperatorStatus:
         return self.control.status()
+
+    async def start(self) -> str:
+        """Begin the mission (the daemon on the robot waits for this; the dry-run starts)."""
+        for a in self.control.submit(Start()):
+            if isinstance(a, Rejected):
+                raise RequestRefused(a.reason)
+        return self.control.describe()
 
     async def pause(self) -> str:
         return self._submit(OperatorPause())

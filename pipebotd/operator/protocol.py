@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pipebotd.bus import Message
 
-REQUESTS = ("status", "pause", "resume", "abort", "return-home", "base-teleop")
+REQUESTS = ("status", "pause", "resume", "abort", "return-home", "base-teleop", "start")
 MAX_LINE_BYTES = 4096
 
 

@@ -62,6 +62,8 @@ class OperatorHandler(Protocol):
 
     async def status(self) -> OperatorStatus: ...
 
+    async def start(self) -> str: ...
+
     async def pause(self) -> str: ...
 
     async def resume(self) -> str: ...
@@ -323,6 +325,8 @@ class OperatorServer:
             case "status":
                 status = await h.status()
                 return json.loads(status.model_dump_json())  # type: ignore[no-any-return]
+            case "start":
+                message = await h.start()
             case "pause":
                 message = await h.pause()
             case "resume":

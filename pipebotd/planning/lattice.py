@@ -277,10 +277,15 @@ def _offsets(radius_cells: float) -> IntArray:
     return out
 
 
-def _pipe_stations(g: ArrayGeometry, delta: float, extra_s: list[float]) -> Array:
+def _pipe_stations(
+    g: ArrayGeometry, delta: float, extra_s: list[float], end_margin_m: float = 0.0
+) -> Array:
     length = g.spec.length_m
-    s = [*np.arange(0.0, length + 1e-9, delta).tolist(), length, *extra_s]
-    s_sorted = np.sort(np.clip(np.array(s, dtype=float), 0.0, length))
+    lo, hi = min(end_margin_m, length / 2), max(length - end_margin_m, length / 2)
+    # The δ grid (so air nodes stand right above), without the stations near the ends.
+    grid = [x for x in np.arange(0.0, length + 1e-9, delta).tolist() if lo - 1e-9 <= x <= hi + 1e-9]
+    s = [*(grid or [length / 2]), *extra_s]
+    s_sorted = np.sort(np.clip(np.array(s, dtype=float), lo, hi))
     keep = np.concatenate([[True], np.diff(s_sorted) > 1e-6])
     out: Array = s_sorted[keep]
     return out
@@ -348,7 +353,7 @@ def build_lattice(
     sp_array: list[int] = []
     sp_s: list[float] = []
     for g in arrays:
-        st = _pipe_stations(g, delta, ip_by_array.get(g.index, []))
+        st = _pipe_stations(g, delta, ip_by_array.get(g.index, []), p.end_margin_m)
         sp_pos.append(station_position_e(g, st, landed_height_m))
         sp_array.extend([g.index] * len(st))
         sp_s.extend(st.tolist())

@@ -1,0 +1,235 @@
+"""The arm as the mission uses it: the two servo chains behind one joint-space interface.
+
+``ArmIo`` reads the six joints and sends goals over the HerkuleX chain (shoulder
+pitch, shoulder yaw, elbow) and the micro-servo chain (wrist roll, wrist pitch,
+linear guide), both with timeouts. ``inspection_motions`` turns an inspection
+point into the three trajectories of §III-C (deploy, contour, retrieve); the
+controllers are pure, this module only glues them to the chains.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from drivers.common.errors import DriverError
+from drivers.herkulex.client import HerkulexBus
+from drivers.microservo.client import MicroServoBus
+from pipebotd.config.models import ArmControl
+from pipebotd.config.scenario import PipeArray
+from pipebotd.control.arm import ArmGeometry, ArmJoints, ArmKinematics, guide_travel_to_gap
+from pipebotd.control.contour import PipeContour
+from pipebotd.control.deploy import (
+    DeployPoses,
+    JointPath,
+    Keyframe,
+    deploy_sequence,
+    retrieve_sequence,
+)
+from pipebotd.control.trajectory import (
+    TrajectoryGenerator,
+    max_speeds_from_config,
+    timing_from_config,
+)
+
+HERKULEX_JOINTS = ("shoulder_pitch", "shoulder_yaw", "elbow")
+MICRO_JOINTS = ("wrist_roll", "wrist_pitch", "linear_guide")
+
+
+class ArmError(DriverError):
+    """The arm cannot do what the inspection needs (unreachable gap, servo fault, timeout)."""
+
+
+@dataclass(frozen=True)
+class ArmReading:
+    joints: ArmJoints
+    overloads: dict[str, bool]
+    faults: dict[str, str]
+    """Joint → a description of the servo's latched fault (empty: healthy)."""
+
+
+class ArmIo:
+    def __init__(
+        self, herkulex: HerkulexBus, micro: MicroServoBus, io_timeout_s: float = 0.2
+    ) -> None:
+        self.herkulex = herkulex
+        self.micro = micro
+        self.io_timeout_s = io_timeout_s
+        self._status_next = 0
+
+    async def torque_on(self) -> None:
+        async with asyncio.timeout(2.0):
+            await self.herkulex.torque([self.herkulex.joint_id(n) for n in HERKULEX_JOINTS], "on")
+            await self.micro.torque([self.micro.joint_addr(n) for n in MICRO_JOINTS], "on")
+
+    async def read(self) -> ArmReading:
+        """All six joints (both chains in parallel), with one HerkuleX status per call."""
+        try:
+            async with asyncio.timeout(self.io_timeout_s):
+                hx, ms, status = await asyncio.gather(
+                    self.herkulex.read_joint_positions(HERKULEX_JOINTS),
+                    self.micro.read_joint_states(MICRO_JOINTS),
+                    self._next_status(),
+                )
+        except TimeoutError as exc:
+            raise ArmError(f"arm joints not read within {self.io_timeout_s} s") from exc
+        values: dict[str, float] = dict(hx)
+        overloads: dict[str, bool] = {}
+        faults: dict[str, str] = {}
+        for name, st in ms.items():
+            values[name] = st.position
+            overloads[name] = st.overloaded
+            if st.overloaded:
+                faults[name] = f"micro-servo status 0x{st.status:04x}"
+        if status is not None:
+            name, overloaded, text = status
+            overloads[name] = overloaded
+            if text:
+                faults[name] = text
+        return ArmReading(ArmJoints.from_mapping(values), overloads, faults)
+
+    async def _next_status(self) -> tuple[str, bool, str] | None:
+        """Round-robin STAT of one HerkuleX servo (latched errors: overload, driver fault…)."""
+        name = HERKULEX_JOINTS[self._status_next % len(HERKULEX_JOINTS)]
+        self._status_next += 1
+        st = await self.herkulex.read_status(self.herkulex.joint_id(name))
+        text = "" if not st.status_error else f"HerkuleX status error 0x{st.status_error:02x}"
+        return name, st.overloaded, text
+
+    async def send(self, goals: ArmJoints, playtime_s: float) -> None:
+        g = goals.as_dict()
+        try:
+            async with asyncio.timeout(self.io_timeout_s):
+                await asyncio.gather(
+                    self.herkulex.move_joints({n: g[n] for n in HERKULEX_JOINTS}, playtime_s),
+                    self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s),
+                )
+        except TimeoutError as exc:
+            raise ArmError(f"arm goals not sent within {self.io_timeout_s} s") from exc
+
+    async def stop(self) -> None:
+        """Hold where the joints are (best effort: used on the way to a safe state)."""
+        try:
+            reading = await self.read()
+            await self.send(reading.joints, 0.0448)
+        except (DriverError, OSError):
+            pass
+
+
+def gap_centre_y_p(array: PipeArray, gap: int) -> float:
+    """Y_P of the centre line of gap ``gap`` (between pipes gap and gap + 1)."""
+    pitch = array.pipe_diameter_m + array.gap_m
+    offset = (array.n_pipes - 1) / 2
+    return ((gap - offset) + (gap + 1 - offset)) / 2 * pitch
+
+
+@dataclass
+class InspectionMotions:
+    d0: float
+    deploy_frames: list[Keyframe]
+    deploy: TrajectoryGenerator
+    contour: TrajectoryGenerator
+    operation: ArmJoints
+
+    def retrieve(
+        self, kin: ArmKinematics, cfg: ArmControl, start: ArmJoints
+    ) -> TrajectoryGenerator:
+        return joint_trajectory(kin, cfg, retrieve_sequence(self.deploy_frames, start=start))
+
+
+def joint_trajectory(
+    kin: ArmKinematics, cfg: ArmControl, frames: list[Keyframe]
+) -> TrajectoryGenerator:
+    return TrajectoryGenerator.joint_space(
+        kin,
+        JointPath(frames),
+        period_s=1.0 / cfg.rate_hz,
+        timing=timing_from_config(cfg),
+        playtime_quantum_s=cfg.playtime_quantum_s,
+        max_speeds=max_speeds_from_config(cfg),
+    )
+
+
+def kinematics(cfg: ArmControl) -> ArmKinematics:
+    return ArmKinematics(ArmGeometry.from_config(cfg))
+
+
+def inspection_motions(
+    cfg: ArmControl,
+    kin: ArmKinematics,
+    current: ArmJoints,
+    y_b_p: float,
+    psi_b_rad: float,
+    gap_y_p: float,
+    leg_s: float,
+) -> InspectionMotions:
+    """Deploy (lift, guide to the gap — general Eq. 10 —, rotate, unfold) and the contour."""
+    d0 = guide_travel_to_gap(y_b_p, psi_b_rad, gap_y_p, cfg.arm_base_b_m, cfg.shoulder_offset_0_m)
+    half = cfg.guide_travel_m / 2
+    if not -half <= d0 <= half:
+        raise ArmError(f"the gap is {d0:+.3f} m along the guide, beyond its ±{half:.2f} m travel")
+    contour = PipeContour.from_config(cfg, gap_y0=float(kin.shoulder_0(d0)[1]))
+    operation = kin.ik_joints(contour.position(0.0), d0)
+    frames = deploy_sequence(
+        DeployPoses.from_config(cfg),
+        d0,
+        operation,
+        rest_d0=current.linear_guide,
+        lift_s=leg_s,
+        position_s=guide_leg_s(cfg, d0 - current.linear_guide, leg_s),
+        rotate_s=leg_s,
+        unfold_s=leg_s,
+    )
+    deploy = joint_trajectory(kin, cfg, frames)
+    contour_gen = TrajectoryGenerator.cartesian(
+        kin,
+        contour,
+        d0,
+        seed=operation,
+        period_s=1.0 / cfg.rate_hz,
+        timing=timing_from_config(cfg),
+        playtime_quantum_s=cfg.playtime_quantum_s,
+        max_speeds=max_speeds_from_config(cfg),
+    )
+    return InspectionMotions(d0, frames, deploy, contour_gen, operation)
+
+
+def guide_leg_s(cfg: ArmControl, travel_m: float, leg_s: float) -> float:
+    """A guide move's duration: at least ``leg_s``, and slow enough for the guide's top speed
+    (the cosine blend peaks at π/2 times the mean speed; 10 % margin)."""
+    return max(leg_s, math.pi / 2 * abs(travel_m) / (0.9 * cfg.guide_max_speed_m_s))
+
+
+def rest_frames(
+    cfg: ArmControl, current: ArmJoints, leg_s: float, tolerance_rad: float = 0.05
+) -> list[Keyframe] | None:
+    """From wherever the arm is (above the pipes) to rest; None if it is there already."""
+    poses = DeployPoses.from_config(cfg)
+    rest = poses.rest.as_dict()
+    rest["linear_guide"] = 0.0
+    now = current.as_dict()
+    if all(abs(now[k] - v) <= tolerance_rad for k, v in rest.items()):
+        return None
+    lifted = poses.lifted.as_dict()
+    lifted_here = dict(lifted, linear_guide=now["linear_guide"])
+    lifted_home = dict(lifted, linear_guide=0.0)
+    return [
+        Keyframe("current", current, 0.0),
+        Keyframe("lift", ArmJoints.from_mapping(lifted_here), leg_s),
+        Keyframe(
+            "centre",
+            ArmJoints.from_mapping(lifted_home),
+            guide_leg_s(cfg, now["linear_guide"], leg_s),
+        ),
+        Keyframe("rest", ArmJoints.from_mapping(rest), leg_s),
+    ]
+
+
+def max_abs_difference(a: Mapping[str, float], b: Mapping[str, float]) -> float:
+    return max((abs(a[k] - b[k]) for k in a if k in b), default=0.0)
+
+
+def is_finite_joints(q: ArmJoints) -> bool:
+    return all(math.isfinite(v) for v in q.as_dict().values())

@@ -1,0 +1,142 @@
+"""The daemon's main job: plan, bring the devices up, fly the mission, report.
+
+``mission_job`` is what ``pipebotd`` and ``pipebotd --dry-run`` run inside
+:class:`pipebotd.app.Daemon`: the planner in a worker thread (it is pure numpy
+and would stall the loop), the five device clients, the operator socket, the
+systemd notifications and the :class:`MissionRunner`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from typing import TYPE_CHECKING
+
+from pipebotd.devices import Devices
+from pipebotd.log import get_logger
+from pipebotd.mission.runner import MissionRunner, RunnerOptions
+from pipebotd.mission.task_manager import PlanError
+from pipebotd.operator.handler import TaskManagerHandler
+from pipebotd.operator.server import OperatorError, OperatorServer
+from pipebotd.planning.errors import PlanningError
+from pipebotd.planning.mission import plan_mission
+from pipebotd.sdnotify import SdNotifier
+
+if TYPE_CHECKING:
+    from pipebotd.app import Daemon
+
+log = get_logger("pipebotd.mission")
+
+
+def console(line: str) -> None:
+    print(line, flush=True)
+
+
+async def mission_job(daemon: Daemon) -> int:
+    cfg = daemon.config
+    m = cfg.mission
+    notifier = SdNotifier.from_env()
+    daemon.status("planning", daemon.scenario.name)
+    try:
+        plan = await asyncio.to_thread(
+            plan_mission, daemon.scenario, mode=m.planner_mode, seed=m.planner_seed
+        )
+    except PlanningError as exc:
+        return _fail(daemon, f"no plan for {daemon.scenario.name}: {exc}")
+    console(
+        f"plan for {daemon.scenario.name} ({plan.mode}): {len(plan.segments)} phases, "
+        f"flown {plan.distance_flown_m:.2f} m, rolled {plan.distance_rolled_m:.2f} m, "
+        f"energy {plan.energy_j:.0f} J (planned in {plan.planning_time_s:.2f} s)"
+    )
+    devices = Devices.from_config(cfg, daemon.bus.publish, list(daemon.scenario.total_station_e))
+    try:
+        runner = MissionRunner(
+            cfg,
+            daemon.scenario,
+            plan,
+            devices,
+            daemon.bus,
+            RunnerOptions(
+                autostart=m.autostart or daemon.options.dry_run,
+                connect_timeout_s=m.connect_timeout_s,
+                deploy_leg_s=m.deploy_leg_s,
+                console=console,
+                no_operator_s=15.0 if daemon.options.dry_run else None,
+                on_ready=lambda: notifier.ready("devices ready"),
+                on_status=notifier.status,
+            ),
+        )
+    except PlanError as exc:
+        return _fail(daemon, f"the plan cannot be flown: {exc}")
+    op = cfg.operator
+    server = OperatorServer(
+        op.socket,
+        TaskManagerHandler(runner),
+        daemon.bus.publish,
+        group=op.group or None,
+        mode=op.mode,
+    )
+    try:
+        await server.start()
+    except OperatorError as exc:
+        return _fail(daemon, f"operator socket: {exc}")
+    daemon.status("running", f"operator socket {op.socket}")
+    try:
+        async with asyncio.TaskGroup() as tg:
+            watchdog = tg.create_task(notifier.run_watchdog(), name="sd-watchdog")
+            try:
+                if daemon.options.duration_s is not None:
+                    async with asyncio.timeout(daemon.options.duration_s):
+                        outcome = await runner.run()
+                else:
+                    outcome = await runner.run()
+            except TimeoutError:
+                return _fail(daemon, f"stopped after --duration {daemon.options.duration_s} s")
+            except Exception as exc:  # a bug: say so, keep the recording, exit non-zero
+                inner = exc
+                while isinstance(inner, BaseExceptionGroup) and inner.exceptions:
+                    inner = inner.exceptions[0]  # type: ignore[assignment]
+                log.exception("mission runner crashed")
+                return _fail(daemon, f"internal error: {type(inner).__name__}: {inner}")
+            finally:
+                watchdog.cancel()
+    finally:
+        await server.close()
+        notifier.stopping("mission over")
+    daemon.summary["mission"] = outcome.summary.model_dump(mode="json")
+    print_mission_summary(outcome.summary.model_dump(mode="json"))
+    if not outcome.success:
+        print(f"mission FAILED: {outcome.reason}", file=sys.stderr, flush=True)
+    return outcome.exit_code
+
+
+def _fail(daemon: Daemon, reason: str) -> int:
+    log.error("mission not run", reason=reason)
+    print(f"pipebotd: {reason}", file=sys.stderr, flush=True)
+    daemon.summary["failure"] = reason
+    return 1
+
+
+def print_mission_summary(s: dict[str, object]) -> None:
+    ok = "SUCCESS" if s.get("success") else "FAILURE"
+    print(f"\n== mission {ok}: {s.get('reason')} ({s.get('duration_s')} s) ==", flush=True)
+    phases = s.get("phases")
+    if isinstance(phases, list):
+        for p in phases:
+            print(f"  {p['index'] + 1:>2} {p['name']:<40} {p['state']:<8} {p['duration_s']:7.1f} s")
+    print(
+        f"  flown {s.get('distance_flown_m')} m, rolled {s.get('distance_rolled_m')} m, "
+        f"energy {s.get('energy_j')} J, bus drops {s.get('drops')}"
+    )
+    defects = s.get("defects")
+    if isinstance(defects, list):
+        for d in defects:
+            x, y, z = d["position_e"]
+            print(
+                f"  defect on {d['array']} pipe {d['pipe']} at ({x:.3f}, {y:.3f}, {z:.3f}) m "
+                f"(IP {d['inspection_point']}, reading {d['reading']:.2f})"
+            )
+    faults = s.get("faults")
+    if isinstance(faults, list):
+        for f in faults:
+            print(f"  fault {f['kind']} in phase {f['phase']}: {f['detail']} → {f['safe_state']}")

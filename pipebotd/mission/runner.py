@@ -1,0 +1,1142 @@
+"""The async mission runner: the task manager's actions performed through the devices.
+
+The task manager (``task_manager.step``) decides; this module does. It owns the
+one mission state, feeds the machine the events the devices and detectors raise,
+and performs every action it returns (see the contract in task_manager's
+docstring). Phase executors run one at a time as the "step task":
+
+- take-off — PX4 AUTO.TAKEOFF to the segment's height (relative to home);
+- fly — offboard position setpoints from a carrot moving along the plan's
+  waypoints at the cruise speed (``PolylineFollower``), heading as planned;
+- land — PX4 AUTO.LAND, done when the land detector says ON_GROUND;
+- roll — the base's waypoint follower (Eq. 4–7) on total-station fixes in {P_i};
+- inspect — guide to the gap (Eq. 10), deploy, contour (Eq. 13–15) with the
+  probe read every period, retrieve; defects become ``DefectFound`` events.
+
+A 10 Hz monitor turns telemetry into the failsafe events (link, pilot take-over,
+fix, battery, geofence) and publishes the robot's state for the recording.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from drivers.autopilot.client import AutopilotError, CommandRejected
+from drivers.autopilot.frames import enu_to_ned, yaw_enu_to_ned
+from drivers.common.errors import DriverError
+from pipebotd.bus import Bus
+from pipebotd.config.models import PipebotConfig
+from pipebotd.config.scenario import PipeArray, Scenario
+from pipebotd.control.arm import ArmJoints
+from pipebotd.control.arm_motion import ArmMotion, MotionState
+from pipebotd.control.base import (
+    BaseGains,
+    BasePose,
+    FollowerState,
+    StopReason,
+    Waypoint,
+    WaypointFollower,
+    base_pose_in_array,
+)
+from pipebotd.control.collision import CollisionDetector
+from pipebotd.control.trajectory import TrajectoryGenerator
+from pipebotd.devices import Devices
+from pipebotd.frames import point_0_to_e, point_e_to_p
+from pipebotd.log import get_logger
+from pipebotd.mission import task_manager as tm
+from pipebotd.mission.arm_ops import (
+    ArmError,
+    ArmIo,
+    InspectionMotions,
+    gap_centre_y_p,
+    inspection_motions,
+    joint_trajectory,
+    kinematics,
+    rest_frames,
+)
+from pipebotd.mission.estimate import Estimate, estimate, fix_age_s
+from pipebotd.mission.messages import (
+    BaseSample,
+    DefectMarked,
+    Fault,
+    PhaseChange,
+    PhaseSummary,
+    RunSummary,
+    TcpSample,
+    VehicleSample,
+)
+from pipebotd.mission.path import PolylineFollower
+from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
+from pipebotd.operator.server import RequestRefused
+from pipebotd.operator.status import mission_status
+from pipebotd.planning.plan import Plan, SegmentKind
+from pipebotd.scene import body_frames, body_pose
+
+log = get_logger("pipebotd.mission")
+
+Vec3 = tuple[float, float, float]
+
+FLY_RATE_HZ = 20.0
+MONITOR_HZ = 10.0
+ARRIVAL_TOLERANCE_M = 0.08
+"""A fly phase ends this close to its last waypoint (and slower than 0.2 m/s)."""
+PROBE_THRESHOLD = 0.3
+"""Probe readings above this (0 = sound surface, 1 = the defect's centre) mark a defect."""
+
+
+class PhaseError(Exception):
+    """A phase cannot complete; the message is the reason the task manager records."""
+
+
+class OffboardRefused(PhaseError):
+    pass
+
+
+class ArmTripped(Exception):
+    """The collision detector tripped; the arm holds where it was measured."""
+
+
+@dataclass
+class PhaseTiming:
+    index: int
+    name: str
+    kind: str
+    started_s: float
+    ended_s: float | None = None
+    state: str = "started"
+
+
+@dataclass
+class Odometry:
+    flown_m: float = 0.0
+    rolled_m: float = 0.0
+    last_air_e: Vec3 | None = None
+
+
+@dataclass
+class _Defect:
+    peak: float = 0.0
+    peak_e: Vec3 = (0.0, 0.0, 0.0)
+    first_e: Vec3 = (0.0, 0.0, 0.0)
+    last_e: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class RunnerOptions:
+    autostart: bool = True
+    """Start the mission once the devices are ready (the dry-run); else wait for the operator."""
+    connect_timeout_s: float = 30.0
+    deploy_leg_s: float = 2.0
+    """Duration of each leg of the deploy / retrieve sequence (lift, position, rotate, unfold)."""
+    console: Callable[[str], None] | None = None
+    progress_period_s: float = 5.0
+    no_operator_s: float | None = None
+    """With no operator (the dry-run): abort after waiting this long for one."""
+    on_ready: Callable[[], object] | None = None
+    """Called once the devices are up and the arm is at rest (sd_notify READY=1)."""
+    on_status: Callable[[str], object] | None = None
+    """Called with the one-line state whenever it changes (sd_notify STATUS=)."""
+
+
+@dataclass
+class MissionOutcome:
+    success: bool
+    reason: str
+    summary: RunSummary
+    exit_code: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.exit_code = 0 if self.success else 1
+
+
+class MissionRunner:
+    """Implements ``pipebotd.operator.handler.MissionControl``."""
+
+    def __init__(
+        self,
+        config: PipebotConfig,
+        scenario: Scenario,
+        plan: Plan,
+        devices: Devices,
+        bus: Bus,
+        options: RunnerOptions | None = None,
+    ) -> None:
+        self.cfg = config
+        self.scenario = scenario
+        self.plan = plan
+        self.dev = devices
+        self.bus = bus
+        self.opt = options or RunnerOptions()
+        self.task_config = tm.TaskConfig.from_mission(config.mission)
+        self.phases = tm.build_phases(plan, self.task_config)
+        self.state = tm.initial_state(self.phases, self.task_config)
+        self.home_e: Vec3 = (scenario.home_e[0], scenario.home_e[1], scenario.home_e[2])
+        self.arrays: dict[str, PipeArray] = {a.name: a for a in scenario.arrays}
+        self.arm = ArmIo(devices.herkulex, devices.micro)
+        self.kin = kinematics(config.arm_control)
+        self._step_task: asyncio.Task[None] | None = None
+        self._side_tasks: set[asyncio.Task[None]] = set()
+        self._timer: asyncio.TimerHandle | None = None
+        self._finished = asyncio.Event()
+        self._outcome: tm.Finish | None = None
+        self._t0 = time.monotonic()
+        self._mission_t0: float | None = None
+        self._timings: list[PhaseTiming] = []
+        self._faults: list[Fault] = []
+        self._defects: list[DefectMarked] = []
+        self._odo = Odometry()
+        self._hands_off = False
+        self._deployed: InspectionMotions | None = None
+        self._last_described = ""
+        self._arm_fault_reported = False
+        self._current_inspect: tm.Phase | None = None
+        self._teleop_task: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------------ MissionControl
+
+    def submit(self, event: tm.Event) -> Sequence[tm.Action]:
+        if isinstance(event, tm.Start) and self._mission_t0 is None:
+            self._mission_t0 = time.monotonic()
+        before = self.state
+        self.state, actions = tm.step(self.state, event)
+        if not isinstance(event, tm.VehicleReport):
+            log.debug("mission event", kind=type(event).__name__, mode=self.state.mode.value)
+        self._note_transition(before, event)
+        for action in actions:
+            self._perform(action)
+        self._report_state()
+        return actions
+
+    def status(self) -> OperatorStatus:
+        est = self._estimate()
+        fix = self.dev.station.latest_fix
+        ap = self.dev.autopilot
+        battery = ap.battery_fraction
+        return mission_status(
+            self.state,
+            elapsed_s=self._elapsed(),
+            position_e=est.position_e if est else None,
+            fix_quality=fix.quality if fix is not None else "unknown",
+            battery_fraction=None if math.isnan(battery) else battery,
+            battery_voltage_v=ap.battery.voltage_v if ap.battery is not None else None,
+        )
+
+    def describe(self) -> str:
+        return tm.describe(self.state)
+
+    async def base_teleop(self, teleop: BaseTeleop) -> str:
+        refusal = tm.base_teleop_refusal(self.state)
+        if refusal is not None:
+            raise RequestRefused(refusal)
+        if self._teleop_task is not None and not self._teleop_task.done():
+            self._teleop_task.cancel()
+        robot = self.cfg.robot
+        v = max(-robot.v_max_m_s, min(robot.v_max_m_s, teleop.speed))
+        steer = math.radians(
+            max(-robot.steering_max_deg, min(robot.steering_max_deg, teleop.steering))
+        )
+        self._teleop_task = asyncio.create_task(
+            self._teleop(v, steer, teleop.duration), name="base-teleop"
+        )
+        return (
+            f"driving the base at {v:.3f} m/s, steering {math.degrees(steer):.1f}° "
+            f"for {teleop.duration:.1f} s"
+        )
+
+    async def _teleop(self, v: float, steer: float, duration_s: float) -> None:
+        base = self.dev.base
+        period = self.cfg.rolling_base.command_period_s
+        try:
+            await asyncio.wait_for(base.enable(), 1.0)
+            end = time.monotonic() + duration_s
+            while time.monotonic() < end:
+                await asyncio.wait_for(base.command(v, steer), 1.0)
+                await asyncio.sleep(period)
+        except (DriverError, TimeoutError) as exc:
+            log.warning("teleop stopped", error=str(exc))
+        finally:
+            with contextlib.suppress(DriverError, TimeoutError):
+                await asyncio.wait_for(base.command(0.0, 0.0), 1.0)
+
+    # ------------------------------------------------------------------ the run
+
+    async def run(self) -> MissionOutcome:
+        """Devices up, plan recorded, mission started (or waiting), until it finishes."""
+        self.bus.publish("mission/plan", self.plan)
+        async with asyncio.TaskGroup() as tg:
+            device_tasks = [tg.create_task(c, name=n) for n, c in self.dev.runners()]
+            monitor = tg.create_task(self._monitor(), name="mission-monitor")
+            progress = tg.create_task(self._progress(), name="mission-progress")
+            nobody = tg.create_task(self._no_operator(), name="mission-no-operator")
+            try:
+                try:
+                    await self._bring_up()
+                except (DriverError, TimeoutError) as exc:
+                    self._outcome = tm.Finish(tm.Outcome.FAILURE, f"bring-up failed: {exc}")
+                    self._say(self._outcome.reason)
+                    self._finished.set()
+                    return self._result()
+                if self.opt.on_ready is not None:
+                    self.opt.on_ready()
+                if self.opt.autostart:
+                    self.submit(tm.Start())
+                else:
+                    self._say("ready: waiting for `pipebotctl start`")
+                await self._finished.wait()
+            finally:
+                await self._shutdown()
+                for t in (*device_tasks, monitor, progress, nobody):
+                    t.cancel()
+        return self._result()
+
+    async def _bring_up(self) -> None:
+        self._say(f"waiting for the devices (up to {self.opt.connect_timeout_s:.0f} s)")
+        await self.dev.wait_connected(self.opt.connect_timeout_s)
+        await self.arm.torque_on()
+        await self.dev.base.enable()
+        await self.dev.base.command(0.0, 0.0)
+        reading = await self.arm.read()
+        frames = rest_frames(self.cfg.arm_control, reading.joints, self.opt.deploy_leg_s)
+        if frames is not None:
+            self._say("moving the arm to its rest pose")
+            await self._run_motion(
+                joint_trajectory(self.kin, self.cfg.arm_control, frames), "benchmark"
+            )
+        self.submit(tm.VehicleReport(self.dev.autopilot.armed, self._airborne()))
+        self._say(f"devices ready; plan: {len(self.phases)} phases, {self.plan.energy_j:.0f} J")
+
+    async def _shutdown(self) -> None:
+        await self._cancel_step()
+        for t in list(self._side_tasks):
+            t.cancel()
+        if self._teleop_task is not None:
+            self._teleop_task.cancel()
+        if self._timer is not None:
+            self._timer.cancel()
+        with contextlib.suppress(DriverError, TimeoutError):
+            await asyncio.wait_for(self.dev.base.command(0.0, 0.0), 0.5)
+
+    def _result(self) -> MissionOutcome:
+        fin = self._outcome
+        success = fin is not None and fin.outcome is tm.Outcome.SUCCESS
+        reason = fin.reason if fin is not None else "stopped before the mission finished"
+        first = next((f for f in self._faults if not f.kind.startswith("operator")), None)
+        if not success and first is not None:
+            reason += f" (after {first.kind} in phase {first.phase}: {first.detail})"
+        summary = RunSummary(
+            success=success,
+            reason=reason,
+            phases=[
+                PhaseSummary(
+                    index=t.index,
+                    name=t.name,
+                    kind=t.kind,
+                    state=t.state,
+                    duration_s=round((t.ended_s or self._elapsed()) - t.started_s, 3),
+                )
+                for t in self._timings
+            ],
+            distance_flown_m=round(self._odo.flown_m, 3),
+            distance_rolled_m=round(self._odo.rolled_m, 3),
+            energy_j=round(self._energy_j(), 1),
+            defects=list(self._defects),
+            faults=list(self._faults),
+            drops=self.bus.total_drops,
+            duration_s=round(self._elapsed(), 3),
+        )
+        self.bus.publish("mission/summary", summary)
+        return MissionOutcome(success, reason, summary)
+
+    def _energy_j(self) -> float:
+        """Eq. 25 on what was actually flown and rolled (the planner's e_roll and ratio)."""
+        p = self.scenario.planner
+        e_roll = p.e_roll_j_per_m
+        return self._odo.flown_m * e_roll * p.e_fly_over_e_roll + self._odo.rolled_m * e_roll
+
+    # ------------------------------------------------------------------ actions
+
+    def _perform(self, action: tm.Action) -> None:
+        match action:
+            case tm.StartPhase(phase=phase, epoch=epoch):
+                self._start_step(self._phase(phase, epoch), f"phase-{phase.index}")
+            case tm.Arm() | tm.Disarm() | tm.RetractArm() | tm.LandNow():
+                self._start_step(self._command(action), f"command-{action.command.value}")
+            case tm.SetTimer(epoch=epoch, timeout_s=timeout_s):
+                if self._timer is not None:
+                    self._timer.cancel()
+                loop = asyncio.get_running_loop()
+                self._timer = loop.call_later(timeout_s, self._timeout, epoch)
+            case tm.CancelTimer():
+                if self._timer is not None:
+                    self._timer.cancel()
+                    self._timer = None
+            case tm.Hold():
+                self._stop_step()
+                self._side(self._hold(), "hold")
+            case tm.StopRollers():
+                self._stop_step()
+                self._side(self._stop_rollers(), "stop-rollers")
+            case tm.StopArm():
+                self._stop_step()
+                self._side(self.arm.stop(), "stop-arm")
+            case tm.HandToPilot(reason=reason):
+                self._stop_step()
+                self._hands_off = True
+                self._say(f"handing over to the safety pilot: {reason}")
+            case tm.MarkDefect(defect=d):
+                self._mark(d)
+            case tm.Finish() as fin:
+                self._outcome = fin
+                self._finished.set()
+            case tm.Rejected(request=request, reason=reason):
+                log.info("request refused", request=request, reason=reason)
+
+    def _timeout(self, epoch: int) -> None:
+        self._timer = None
+        self.submit(tm.Timeout(epoch))
+
+    def _start_step(self, coro: Coroutine[Any, Any, None], name: str) -> None:
+        self._stop_step()
+        self._step_task = asyncio.create_task(coro, name=name)
+
+    def _stop_step(self) -> None:
+        if self._step_task is not None and not self._step_task.done():
+            self._step_task.cancel()
+        self._step_task = None
+
+    async def _cancel_step(self) -> None:
+        t = self._step_task
+        self._stop_step()
+        if t is not None:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+
+    def _side(self, coro: Coroutine[Any, Any, None], name: str) -> None:
+        t = asyncio.create_task(coro, name=name)
+        self._side_tasks.add(t)
+        t.add_done_callback(self._side_tasks.discard)
+
+    async def _hold(self) -> None:
+        try:
+            await self.dev.autopilot.hold()
+        except AutopilotError as exc:
+            log.warning("hold failed", error=str(exc))
+
+    async def _stop_rollers(self) -> None:
+        try:
+            await asyncio.wait_for(self.dev.base.command(0.0, 0.0), 1.0)
+        except (DriverError, TimeoutError):
+            with contextlib.suppress(DriverError, TimeoutError):
+                await asyncio.wait_for(self.dev.base.emergency_stop(), 2.0)
+
+    # ------------------------------------------------------------------ steps
+
+    async def _phase(self, phase: tm.Phase, epoch: int) -> None:
+        try:
+            match phase.kind:
+                case SegmentKind.TAKEOFF:
+                    await self._takeoff(phase)
+                case SegmentKind.FLY:
+                    await self._fly(phase)
+                case SegmentKind.LAND:
+                    await self._land(phase)
+                case SegmentKind.ROLL:
+                    await self._roll(phase)
+                case SegmentKind.INSPECT:
+                    await self._inspect(phase)
+        except asyncio.CancelledError:
+            raise
+        except OffboardRefused as exc:
+            self.submit(tm.OffboardRejected(str(exc)))
+            return
+        except ArmTripped as exc:
+            self.submit(tm.ArmCollision(str(exc)))
+            return
+        except ArmError as exc:
+            self.submit(tm.ServoFault("arm", str(exc)))
+            return
+        except (PhaseError, DriverError, TimeoutError) as exc:
+            reason = str(exc) or type(exc).__name__
+            self.submit(tm.PhaseFailed(phase.index, epoch, reason))
+            return
+        except Exception as exc:  # a bug in an executor: fail the phase, say what it was
+            log.exception("phase executor crashed", phase=phase.index)
+            self.submit(tm.PhaseFailed(phase.index, epoch, f"internal error: {exc!r}"))
+            return
+        self.submit(tm.PhaseDone(phase.index, epoch))
+
+    async def _command(self, action: tm.CommandAction) -> None:
+        ap = self.dev.autopilot
+        timeout = self.task_config.command_timeout_s
+        try:
+            async with asyncio.timeout(timeout):
+                match action:
+                    case tm.Arm():
+                        if not ap.armed:
+                            await ap.arm()
+                    case tm.Disarm():
+                        if ap.armed:
+                            await ap.disarm()
+                    case tm.LandNow():
+                        await ap.land()
+                    case tm.RetractArm():
+                        await self._retract()
+        except asyncio.CancelledError:
+            raise
+        except (DriverError, TimeoutError, ArmTripped) as exc:
+            reason = str(exc) or type(exc).__name__
+            self.submit(tm.CommandFailed(action.command, action.epoch, reason))
+            return
+        self.submit(tm.CommandDone(action.command, action.epoch))
+
+    # -- flight
+
+    def _yaw_ned(self, phase: tm.Phase) -> float:
+        yaw_deg = phase.segment.yaw_deg
+        if yaw_deg is None:
+            est = self._estimate()
+            return yaw_enu_to_ned(est.rpy_rad[2] if est else 0.0)
+        return yaw_enu_to_ned(math.radians(yaw_deg))
+
+    async def _takeoff(self, phase: tm.Phase) -> None:
+        est = self._require_estimate()
+        wps = phase.segment.waypoints_e
+        target_z = wps[-1][2] if wps and not phase.return_home else est.position_e[2] + 0.75
+        if phase.return_home and wps:
+            target_z = max(target_z, wps[-1][2])
+        altitude = max(target_z - self.home_e[2], 0.5)
+        await self.dev.autopilot.takeoff(altitude, timeout_s=phase.timeout_s)
+
+    async def _fly(self, phase: tm.Phase) -> None:
+        ap = self.dev.autopilot
+        est = self._require_estimate()
+        pts = [est.position_e, *phase.segment.waypoints_e[1:]]
+        if phase.return_home or len(pts) < 2:
+            pts = [est.position_e, *phase.segment.waypoints_e]
+        follower = PolylineFollower(pts, self.cfg.mission.cruise_speed_m_s)
+        yaw = self._yaw_ned(phase)
+        ap.set_position_setpoint_ned(*enu_to_ned(est.position_e, self.home_e), yaw)
+        try:
+            await ap.start_offboard()
+        except CommandRejected as exc:
+            raise OffboardRefused(f"offboard refused: {exc}") from exc
+        period = 1.0 / FLY_RATE_HZ
+        t0 = time.monotonic()
+        end = follower.end
+        while True:
+            t = time.monotonic() - t0
+            carrot = follower.at_time(t)
+            ap.set_position_setpoint_ned(*enu_to_ned(carrot, self.home_e), yaw)
+            now = self._estimate()
+            if t >= follower.duration_s and now is not None:
+                d = math.dist(now.position_e, end)
+                speed = math.hypot(*now.velocity_e)
+                if d < ARRIVAL_TOLERANCE_M and speed < 0.2:
+                    return
+            if not ap.offboard_engaged and t > 0.5:
+                raise PhaseError(f"offboard left during the flight (mode {ap.flight_mode})")
+            await asyncio.sleep(period)
+
+    async def _land(self, phase: tm.Phase) -> None:
+        await self.dev.autopilot.land(timeout_s=phase.timeout_s)
+        est = self._require_estimate()
+        if phase.array is not None:
+            arr = self.arrays[phase.array]
+            p = point_e_to_p(est.position_e, arr.origin_e, math.radians(arr.yaw_deg))
+            inside = -0.05 <= p[0] <= arr.length_m + 0.05
+            half = (arr.n_pipes * arr.pipe_diameter_m + (arr.n_pipes - 1) * arr.gap_m) / 2
+            if not inside or abs(p[1]) > half:
+                raise PhaseError(f"landed off {phase.array} (x_P {p[0]:.2f}, y_P {p[1]:.2f} m)")
+            tel = self.dev.base.telemetry
+            if tel is not None and tel.airborne:
+                raise PhaseError(f"the rolling base does not sense {phase.array} under it")
+
+    # -- rolling
+
+    def _base_pose(self, array: PipeArray) -> tuple[BasePose | None, float, float]:
+        est = self._estimate()
+        if est is None:
+            return None, math.inf, math.inf
+        pose = base_pose_in_array(
+            est.position_e, est.rpy_rad[2], array.origin_e, math.radians(array.yaw_deg)
+        )
+        return pose, est.fix_age_s, est.attitude_age_s
+
+    async def _roll(self, phase: tm.Phase) -> None:
+        seg = phase.segment
+        assert phase.array is not None
+        array = self.arrays[phase.array]
+        wps_p = seg.waypoints_p or [
+            tuple(point_e_to_p(w, array.origin_e, math.radians(array.yaw_deg)))
+            for w in seg.waypoints_e
+        ]
+        pose, _, _ = self._base_pose(array)
+        if len(wps_p) < 2 or seg.length_m == 0.0:
+            return  # the plan lands on the point: nothing to roll
+        psi = pose.psi_rad if pose is not None else 0.0
+        waypoints = [Waypoint(float(w[0]), float(w[1]), psi) for w in wps_p[1:] or wps_p]
+        follower = WaypointFollower(BaseGains.from_config(self.cfg.base_control, self.cfg.robot))
+        follower.set_path(waypoints, array_length_m=array.length_m, start=pose)
+        base = self.dev.base
+        await asyncio.wait_for(base.enable(), 1.0)
+        period = 1.0 / self.cfg.base_control.rate_hz
+        last = time.monotonic()
+        n = 0
+        try:
+            while True:
+                now = time.monotonic()
+                dt, last = now - last, now
+                pose, fix_age, att_age = self._base_pose(array)
+                tel = base.telemetry
+                at_end = tel.at_array_end if tel is not None else False
+                if (
+                    follower.state is FollowerState.STOPPED
+                    and follower.stop_reason
+                    in (
+                        StopReason.LOST_FIX,
+                        StopReason.STALE_TELEMETRY,
+                    )
+                    and fix_age <= self.cfg.base_control.fix_timeout_s
+                ):
+                    follower.resume()
+                cmd = follower.step(
+                    pose, dt, fix_age_s=fix_age, yaw_age_s=att_age, at_array_end=at_end
+                )
+                await asyncio.wait_for(base.command(cmd.v_ref_m_s, cmd.gamma_ref_rad), 1.0)
+                if tel is not None:
+                    self._odo.rolled_m += abs(tel.roller_speed_m_s) * dt
+                n += 1
+                if pose is not None and n % 2 == 0:
+                    wp = follower.path[min(follower.waypoint_index, len(follower.path) - 1)]
+                    self.bus.publish(
+                        "base/state",
+                        BaseSample(
+                            array=array.name,
+                            x_p=pose.x_m,
+                            y_p=pose.y_m,
+                            psi_rad=pose.psi_rad,
+                            x_ref_p=wp.x_m,
+                            y_ref_p=wp.y_m,
+                            v_ref_m_s=cmd.v_ref_m_s,
+                            gamma_ref_rad=cmd.gamma_ref_rad,
+                            e_p_m=follower.e_p,
+                        ),
+                    )
+                if follower.state is FollowerState.ARRIVED:
+                    return
+                if (
+                    follower.state is FollowerState.STOPPED
+                    and follower.stop_reason is StopReason.END_OF_ARRAY
+                ):
+                    raise PhaseError(f"the base stopped at the end of {array.name}")
+                await asyncio.sleep(period)
+        finally:
+            with contextlib.suppress(DriverError, TimeoutError):
+                await asyncio.wait_for(base.command(0.0, 0.0), 0.5)
+
+    # -- the arm
+
+    async def _run_motion(
+        self,
+        gen: TrajectoryGenerator,
+        segment: str,
+        on_period: Callable[[ArmJoints], Coroutine[Any, Any, None]] | None = None,
+        inspection_point: str | None = None,
+    ) -> ArmJoints:
+        """Stream one trajectory at the arm rate; raise ArmError on a trip or servo fault."""
+        cfg = self.cfg.arm_control
+        motion = ArmMotion(gen, CollisionDetector.from_config(self.kin, cfg))
+        period = 1.0 / cfg.rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        t0 = next_t
+        measured = ArmJoints()
+        while True:
+            reading = await self.arm.read()
+            measured = reading.joints
+            if reading.faults:
+                joint, text = next(iter(reading.faults.items()))
+                raise ArmError(f"servo fault on {joint}: {text}")
+            step = motion.step(measured, reading.overloads)
+            if step.goals is not None:
+                await self.arm.send(step.goals, step.playtime_s)
+            if step.r_ref_0 is not None:
+                meas = self.kin.fk_joints(measured)
+                ref = step.r_ref_0
+                self.bus.publish(
+                    "arm/tcp",
+                    TcpSample(
+                        t_s=loop.time() - t0,
+                        reference_0=(float(ref[0]), float(ref[1]), float(ref[2])),
+                        measured_0=(float(meas[0]), float(meas[1]), float(meas[2])),
+                        error_m=step.epsilon_tcp_m,
+                        segment=segment,
+                        inspection_point=inspection_point,
+                    ),
+                )
+            if step.trip is not None:
+                t = step.trip
+                raise ArmTripped(
+                    f"{t.reason}: TCP error {t.epsilon_tcp_m * 1000:.0f} mm at {t.t_s:.2f} s"
+                    + (f" (overloaded {', '.join(t.overloaded)})" if t.overloaded else "")
+                )
+            if on_period is not None:
+                await on_period(measured)
+            if step.state is MotionState.DONE:
+                return measured
+            next_t += period
+            delay = next_t - loop.time()
+            if delay < 0:
+                next_t = loop.time()
+                delay = 0
+            await asyncio.sleep(delay)
+
+    async def _inspect(self, phase: tm.Phase) -> None:
+        assert phase.array is not None
+        array = self.arrays[phase.array]
+        ip = next(
+            (p for p in self.scenario.inspection_points if p.name == phase.inspection_point),
+            None,
+        )
+        gap = ip.gap if ip is not None else 0
+        est = self._require_estimate()
+        pose = base_pose_in_array(
+            est.position_e, est.rpy_rad[2], array.origin_e, math.radians(array.yaw_deg)
+        )
+        reading = await self.arm.read()
+        cfg = self.cfg.arm_control
+        try:
+            motions = inspection_motions(
+                cfg,
+                self.kin,
+                reading.joints,
+                pose.y_m,
+                pose.psi_rad,
+                gap_centre_y_p(array, gap),
+                self.opt.deploy_leg_s,
+            )
+        except ValueError as exc:
+            raise PhaseError(f"cannot reach gap {gap} of {array.name}: {exc}") from exc
+        self._say(
+            f"inspect {phase.inspection_point}: guide to gap {gap} (d0 {motions.d0:+.3f} m), deploy"
+        )
+        self._deployed = motions
+        self._current_inspect = phase
+        await self._run_motion(motions.deploy, "deploy", inspection_point=phase.inspection_point)
+        defect = _Defect()
+        found: list[_Defect] = []
+
+        async def probe(measured: ArmJoints) -> None:
+            sample = await asyncio.wait_for(self.dev.micro.read_probe(), 0.2)
+            here = self._estimate() or est
+            tcp_e = point_0_to_e(
+                self.kin.fk_joints(measured), here.position_e, here.rpy_rad, cfg.arm_base_b_m
+            )
+            p: Vec3 = (float(tcp_e[0]), float(tcp_e[1]), float(tcp_e[2]))
+            if sample.contact and sample.reading >= PROBE_THRESHOLD:
+                if defect.peak == 0.0:
+                    defect.first_e = p
+                defect.last_e = p
+                if sample.reading > defect.peak:
+                    defect.peak, defect.peak_e = sample.reading, p
+            elif defect.peak > 0.0:
+                found.append(_Defect(defect.peak, defect.peak_e, defect.first_e, defect.last_e))
+                defect.peak = 0.0
+
+        self._say(f"inspect {phase.inspection_point}: contour tracking")
+        end = await self._run_motion(
+            motions.contour, "contour", probe, inspection_point=phase.inspection_point
+        )
+        if defect.peak > 0.0:
+            found.append(defect)
+        for d in found:
+            self._defect_found(array, d)
+        self._say(f"inspect {phase.inspection_point}: retrieve ({len(found)} defect(s))")
+        await self._run_motion(
+            motions.retrieve(self.kin, cfg, end),
+            "retrieve",
+            inspection_point=phase.inspection_point,
+        )
+        self._deployed = None
+
+    def _defect_found(self, array: PipeArray, d: _Defect) -> None:
+        p = point_e_to_p(d.peak_e, array.origin_e, math.radians(array.yaw_deg))
+        pitch = array.pipe_diameter_m + array.gap_m
+        pipe = round(p[1] / pitch + (array.n_pipes - 1) / 2)
+        pipe = max(0, min(array.n_pipes - 1, pipe))
+        span = math.dist(d.first_e, d.last_e)
+        self._last_reading = d.peak
+        self.submit(
+            tm.DefectFound(
+                position_e=d.peak_e,
+                array=array.name,
+                pipe=pipe,
+                kind="defect",
+                size_m=round(max(span, 0.005), 4),
+            )
+        )
+
+    async def _retract(self) -> None:
+        cfg = self.cfg.arm_control
+        reading = await self.arm.read()
+        if self._deployed is not None:
+            gen = self._deployed.retrieve(self.kin, cfg, reading.joints)
+            await self._run_motion(gen, "retrieve")
+            self._deployed = None
+            return
+        frames = rest_frames(cfg, reading.joints, self.opt.deploy_leg_s)
+        if frames is not None:
+            await self._run_motion(joint_trajectory(self.kin, cfg, frames), "retrieve")
+
+    def _mark(self, marked: tm.MarkedDefect) -> None:
+        f = marked.found
+        phase = (
+            self.phases[marked.phase]
+            if marked.phase is not None and marked.phase < len(self.phases)
+            else None
+        )
+        msg = DefectMarked(
+            inspection_point=(phase.inspection_point if phase else None) or "",
+            array=f.array or "",
+            pipe=f.pipe if f.pipe is not None else -1,
+            position_e=f.position_e,
+            kind=f.kind,
+            size_m=f.size_m or 0.0,
+            reading=getattr(self, "_last_reading", 0.0),
+        )
+        self._defects.append(msg)
+        self.bus.publish("mission/defect", msg)
+        self._say(
+            f"defect {marked.number} marked on {msg.array} pipe {msg.pipe} at "
+            f"({f.position_e[0]:.2f}, {f.position_e[1]:.2f}, {f.position_e[2]:.2f}) m, "
+            f"reading {msg.reading:.2f}"
+        )
+
+    # ------------------------------------------------------------------ monitoring
+
+    def _estimate(self) -> Estimate | None:
+        return estimate(self.dev.autopilot, self.dev.station, self.home_e)
+
+    def _require_estimate(self) -> Estimate:
+        est = self._estimate()
+        if est is None:
+            raise PhaseError("no position from the autopilot yet")
+        return est
+
+    def _airborne(self) -> bool:
+        return self.dev.autopilot.landed_state in ("IN_AIR", "TAKING_OFF", "LANDING")
+
+    async def _monitor(self) -> None:
+        ap = self.dev.autopilot
+        st = self.dev.station
+        period = 1.0 / MONITOR_HZ
+        last_report: tuple[bool, bool] | None = None
+        link_ok = True
+        pilot = False
+        fix_ok = True
+        had_fix = False
+        battery_low = False
+        fence = False
+        n = 0
+        ws_min, ws_max = self.scenario.workspace_min_e, self.scenario.workspace_max_e
+        while True:
+            await asyncio.sleep(period)
+            n += 1
+            est = self._estimate()
+            if est is not None:
+                st.set_attitude(*est.rpy_rad)
+            if not ap.link_ok and link_ok and self._connected_once():
+                link_ok = False
+                self.submit(tm.LinkLost())
+            elif ap.link_ok and not link_ok:
+                link_ok = True
+                self.submit(tm.LinkRestored())
+            report = (ap.armed, self._airborne())
+            if ap.link_ok and report != last_report:
+                last_report = report
+                self.submit(tm.VehicleReport(*report))
+            if ap.pilot_in_control and not pilot:
+                pilot = True
+                self.submit(tm.PilotTakeover(f"flight mode {ap.flight_mode}"))
+            elif not ap.pilot_in_control:
+                pilot = False
+            age = fix_age_s(st)
+            good = age <= 1.0 and st.latest_fix is not None and st.latest_fix.quality == "good"
+            had_fix = had_fix or good
+            if had_fix and fix_ok and not good and age > 1.0:
+                fix_ok = False
+                q = st.latest_fix.quality if st.latest_fix is not None else "none"
+                self.submit(tm.FixLost(f"last good fix {age:.1f} s ago (quality {q})"))
+            elif good and not fix_ok:
+                fix_ok = True
+                self.submit(tm.FixRestored())
+            frac = ap.battery_fraction
+            if (
+                not battery_low
+                and math.isfinite(frac)
+                and frac < self.cfg.mission.low_battery_fraction
+            ):
+                battery_low = True
+                self.submit(tm.LowBattery(frac))
+            if est is not None:
+                p = est.position_e
+                outside = any(p[i] < ws_min[i] - 0.5 or p[i] > ws_max[i] + 0.5 for i in range(3))
+                nfz = next(
+                    (
+                        z.name
+                        for z in self.scenario.no_fly
+                        if all(z.min_e[i] <= p[i] <= z.max_e[i] for i in range(3))
+                    ),
+                    None,
+                )
+                if (outside or nfz) and not fence:
+                    fence = True
+                    where = f"inside no-fly zone {nfz}" if nfz else "outside the workspace"
+                    self.submit(
+                        tm.GeofenceBreach(f"at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, {where}")
+                    )
+                self._publish_vehicle(est, n)
+            tel = self.dev.base.telemetry
+            if tel is not None and tel.steering_fault and self.state.mode in tm.ACTIVE_MODES:
+                cur = self.state.current
+                if isinstance(cur, tm.Phase) and cur.kind is SegmentKind.ROLL:
+                    self.submit(
+                        tm.ServoFault(
+                            "steering", f"DRS-0402 status 0x{tel.steering_status_error:02x}"
+                        )
+                    )
+
+    def _connected_once(self) -> bool:
+        return self.dev.autopilot.position is not None
+
+    def _publish_vehicle(self, est: Estimate, n: int) -> None:
+        airborne = self._airborne()
+        on_array = self.state.facts.on_array
+        if airborne and self._odo.last_air_e is not None:
+            self._odo.flown_m += math.dist(self._odo.last_air_e, est.position_e)
+        self._odo.last_air_e = est.position_e if airborne else None
+        phase = self.state.current_phase
+        self.bus.publish(
+            "vehicle/state",
+            VehicleSample(
+                position_e=est.position_e,
+                velocity_e=est.velocity_e,
+                rpy_rad=est.rpy_rad,
+                mode="air" if airborne else ("array" if on_array else "ground"),
+                array=None if airborne else on_array,
+                phase=phase.index if phase is not None else None,
+                source="total_station" if est.source == "total_station" else "autopilot",
+            ),
+        )
+        if n % 2 == 0:
+            t = time.time_ns()
+            self.bus.publish("vehicle/pose", body_pose(t, est.position_e, est.rpy_rad))
+            self.bus.publish(
+                "tf", body_frames(t, est.position_e, est.rpy_rad, self.cfg.arm_control.arm_base_b_m)
+            )
+
+    # ------------------------------------------------------------------ reporting
+
+    def _elapsed(self) -> float:
+        t0 = self._mission_t0 if self._mission_t0 is not None else self._t0
+        return time.monotonic() - t0
+
+    def _say(self, text: str) -> None:
+        log.info(text)
+        if self.opt.console is not None:
+            stamp = _clock(self._elapsed())
+            self.opt.console(
+                f"[{stamp if self._mission_t0 is not None else 'setup ' + stamp}] {text}"
+            )
+
+    def _note_transition(self, before: tm.MissionState, event: tm.Event) -> None:
+        after = self.state
+        now = self._elapsed()
+        b, a = before.current, after.current
+        moved = (before.cursor, before.epoch, before.mode) != (
+            after.cursor,
+            after.epoch,
+            after.mode,
+        )
+        if not moved:
+            return
+        # A phase ends when the program moves past it or the mode leaves the active ones.
+        if isinstance(b, tm.Phase) and self._timings and self._timings[-1].ended_s is None:
+            t = self._timings[-1]
+            if t.index == b.index and (
+                a is not b or after.mode not in tm.ACTIVE_MODES or after.epoch != before.epoch
+            ):
+                done = isinstance(event, tm.PhaseDone)
+                t.ended_s = now
+                t.state = (
+                    "done" if done else ("aborted" if after.mode in tm.TERMINAL_MODES else "failed")
+                )
+                self._publish_phase(b, t.state, now, "" if done else after.reason)
+                if done:
+                    took = t.ended_s - t.started_s
+                    self._say(
+                        f"phase {b.index + 1}/{len(self.phases)} {b.title}: done in {took:.1f} s"
+                    )
+        if (
+            isinstance(a, tm.Phase)
+            and after.mode in tm.ACTIVE_MODES
+            and (not self._timings or self._timings[-1].ended_s is not None)
+        ):
+            self._timings.append(PhaseTiming(a.index, a.title, a.kind.value, now))
+            self._publish_phase(a, "started", now, "")
+            self._say(
+                f"phase {a.index + 1}/{len(self.phases)} {a.title}: waiting for {a.waits_for} "
+                f"(ETA {_clock(self._eta_s())})"
+            )
+        self._fault_for(before, after, event)
+
+    _FAULT_KINDS: ClassVar[dict[type, str]] = {
+        tm.LinkLost: "link_lost",
+        tm.PilotTakeover: "pilot_takeover",
+        tm.FixLost: "fix_lost",
+        tm.OffboardRejected: "offboard_rejected",
+        tm.ArmCollision: "arm_collision",
+        tm.ServoFault: "servo_fault",
+        tm.LowBattery: "low_battery",
+        tm.GeofenceBreach: "geofence",
+        tm.Timeout: "phase_timeout",
+        tm.PhaseFailed: "phase_failed",
+        tm.CommandFailed: "command_failed",
+    }
+
+    def _fault_for(self, before: tm.MissionState, after: tm.MissionState, event: tm.Event) -> None:
+        """Record a failsafe or failure (whatever mode it leads to); narrate the rest."""
+        kind = self._FAULT_KINDS.get(type(event))
+        if kind is None:
+            if after.mode is tm.Mode.COMPLETED:
+                self._say("mission completed")
+            elif after.mode is tm.Mode.PAUSED:
+                self._say("paused by the operator")
+            elif after.mode is not before.mode and after.reason:
+                self._say(f"{after.mode.value}: {after.reason}")
+            return
+        if isinstance(event, tm.PhaseFailed | tm.CommandFailed | tm.Timeout) and (
+            after.epoch == before.epoch and after.mode is before.mode
+        ):
+            return  # stale: the machine ignored it
+        phase = before.current_phase
+        detail = getattr(event, "detail", "") or getattr(event, "reason", "") or after.reason
+        if isinstance(event, tm.Timeout):
+            detail = f"{after.reason or 'timed out'}"
+        fault = Fault(
+            kind=kind,
+            phase=phase.index if phase else None,
+            safe_state=after.mode.value,
+            detail=str(detail),
+        )
+        self._faults.append(fault)
+        self.bus.publish("mission/fault", fault)
+        self._say(f"{kind}: {detail} → {after.mode.value}")
+
+    def _publish_phase(self, phase: tm.Phase, state: str, now: float, detail: str) -> None:
+        self.bus.publish(
+            "mission/phase",
+            PhaseChange(
+                index=phase.index,
+                total=len(self.phases),
+                name=phase.title,
+                kind=phase.kind.value,
+                state=state,
+                array=phase.array,
+                inspection_point=phase.inspection_point,
+                detail=detail,
+                elapsed_s=round(now, 3),
+            ),
+        )
+
+    def _report_state(self) -> None:
+        text = tm.describe(self.state)
+        if text != self._last_described:
+            self._last_described = text
+            if self.opt.on_status is not None:
+                self.opt.on_status(text)
+
+    def expected_phase_s(self, phase: tm.Phase) -> float:
+        m = self.cfg.mission
+        seg = phase.segment
+        length = seg.length_m or sum(
+            math.dist(a, b) for a, b in zip(seg.waypoints_e, seg.waypoints_e[1:], strict=False)
+        )
+        match phase.kind:
+            case SegmentKind.FLY:
+                return length / m.cruise_speed_m_s + 2.0
+            case SegmentKind.ROLL:
+                return length / m.roll_speed_m_s + 1.0
+            case SegmentKind.INSPECT:
+                c = self.cfg.arm_control
+                return 8 * self.opt.deploy_leg_s + c.contour_t_c_s + 2.0
+            case _:  # take-off, land: PX4's climb / descent rates with its own checks
+                return length / 0.8 + 1.0
+
+    def _eta_s(self) -> float:
+        """Time left: the expected durations of the phases still to run."""
+        s = self.state
+        remaining = [p for p in s.program[s.cursor :] if isinstance(p, tm.Phase)]
+        total = sum(self.expected_phase_s(p) for p in remaining) + 3.0 * sum(
+            1 for p in s.program[s.cursor :] if isinstance(p, tm.Command)
+        )
+        if self._timings and self._timings[-1].ended_s is None:
+            total -= min(
+                self._elapsed() - self._timings[-1].started_s,
+                self.expected_phase_s(remaining[0]) if remaining else 0.0,
+            )
+        return max(total, 0.0)
+
+    async def _no_operator(self) -> None:
+        """A dry-run has nobody to resume a hold: abort once one has lasted no_operator_s."""
+        limit = self.opt.no_operator_s
+        if limit is None:
+            return
+        since: float | None = None
+        while True:
+            await asyncio.sleep(0.5)
+            s = self.state
+            waiting = s.mode in tm.SUSPENDED_MODES and s.mode is not tm.Mode.LINK_LOST
+            if not waiting:
+                since = None
+                continue
+            since = since if since is not None else time.monotonic()
+            if time.monotonic() - since >= limit:
+                self._say(f"no operator to answer {s.mode.value} within {limit:.0f} s: abort")
+                self.submit(tm.OperatorAbort())
+                since = None
+
+    async def _progress(self) -> None:
+        while True:
+            await asyncio.sleep(self.opt.progress_period_s)
+            if self.opt.console is None or self._mission_t0 is None:
+                continue
+            p = tm.progress(self.state)
+            if self.state.terminal:
+                continue
+            where = (
+                f"phase {p.phase_index + 1}/{p.phase_count} {p.title}"
+                if p.phase_index is not None and p.phase_index < p.phase_count
+                else (p.title or p.mode.value)
+            )
+            est = self._estimate()
+            pos = (
+                f" at ({est.position_e[0]:.2f}, {est.position_e[1]:.2f}, {est.position_e[2]:.2f})"
+                if est
+                else ""
+            )
+            self.opt.console(
+                f"[{_clock(self._elapsed())}] {p.mode.value} {where}{pos}: waiting for "
+                f"{p.waiting_for or '—'}; ETA {_clock(self._eta_s())}"
+            )
+
+
+def _clock(seconds: float) -> str:
+    s = max(0, round(seconds))
+    return f"{s // 60:d}:{s % 60:02d}"
