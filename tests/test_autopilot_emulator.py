@@ -288,7 +288,8 @@ async def test_pipebot_hil_serves_the_autopilot(
             hb = await gcs.next("HEARTBEAT", timeout_s=3.0)
             assert (hb.type, hb.autopilot) == (13, 12)
             local = await gcs.next("LOCAL_POSITION_NED")
-            assert local.z == pytest.approx(-0.174, abs=1e-3)
+            # pipebot-hil rests the body on its rollers: base 0.174 m + roller radius 0.024 m.
+            assert local.z == pytest.approx(-0.198, abs=1e-3)
             control = HilControl(ready["ports"]["control"])
             reply = await control.request(
                 {"cmd": "fault", "device": "autopilot", "set": {"heartbeat_loss": True}}

@@ -88,7 +88,7 @@ def test_the_probe_senses_the_defect_only_there(paper_scenario: Scenario) -> Non
     g = world.arrays[0]
     d = paper_scenario.arrays[0].defects[0]
     defect = defect_position_e(g, d.pipe, d.x_m, d.angle_deg)
-    assert defect == pytest.approx([3.0 + 1.51, 4.0, 1.5 - 0.2])  # pipe 1's bottom
+    assert defect == pytest.approx([3.0 + 1.9, 4.0, 1.5 - 0.2])  # pipe 1's bottom
     # Arm hanging: put the body so that the hanging TCP lands on the defect.
     hang_b = np.asarray(ARM.arm_base_b_m) + np.array([0.0, 0.0, -0.05 - 0.5])
     set_pose(world, list(defect - hang_b), [0.0, 0.0, 0.0], ArmJoints())

@@ -248,8 +248,10 @@ class Mission(Section):
     planner_seed: int | None = None
     connect_timeout_s: Positive = 30.0
     """Every device must be up (autopilot armable, station tracking) within this time."""
-    deploy_leg_s: Annotated[float, Field(ge=0.5, le=10.0)] = 2.0
-    """Each leg of the arm's deploy / retrieve sequence (lift, position, rotate, unfold)."""
+    deploy_leg_s: Annotated[float, Field(ge=1.0, le=10.0)] = 2.0
+    """Each leg of the arm's deploy / retrieve sequence (lift, position, rotate, unfold).
+    At 2 s the servos' lag keeps the TCP within 20 mm of its reference (dry-run, p99 17 mm);
+    much faster and it nears the collision detector's threshold (30 mm) with no contact."""
     on_arm_fault: Literal["continue", "abort"] = "continue"
     low_battery_fraction: Annotated[float, Field(ge=0, le=1)] = 0.25
     phase_timeout_s: Positive = 120.0

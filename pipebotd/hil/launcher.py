@@ -135,9 +135,17 @@ class HilServer:
             return {"ok": True}
         if cmd == "world":
             for key, value in dict(req.get("set", {})).items():
-                if key != "prism_blocked":
-                    raise KeyError(f"unknown world switch {key!r}")
-                self.world.prism_blocked = bool(value)
+                if key == "prism_blocked":
+                    self.world.prism_blocked = bool(value)
+                elif key == "displace_e":
+                    # A gust: the vehicle is carried by this vector (m) at once; the
+                    # autopilot sees it in its next position sample.
+                    d = [float(v) for v in value]
+                    if len(d) != 3:
+                        raise ValueError("displace_e is [dx, dy, dz] in {E} (m)")
+                    self.world.vehicle.position_e = self.world.vehicle.position_e + d
+                else:
+                    raise KeyError(f"unknown world switch {key!r} (prism_blocked, displace_e)")
             return {"ok": True}
         if cmd == "block_joint":
             j = self.world.joint(str(req["joint"]))

@@ -64,6 +64,15 @@ class ArmIo:
             await self.herkulex.torque([self.herkulex.joint_id(n) for n in HERKULEX_JOINTS], "on")
             await self.micro.torque([self.micro.joint_addr(n) for n in MICRO_JOINTS], "on")
 
+    async def recover(self) -> None:
+        """Clear latched servo errors (an overload turns a HerkuleX's torque off) and torque on."""
+        async with asyncio.timeout(2.0):
+            for n in HERKULEX_JOINTS:
+                await self.herkulex.clear_errors(self.herkulex.joint_id(n))
+            for n in MICRO_JOINTS:
+                await self.micro.clear_faults(self.micro.joint_addr(n))
+        await self.torque_on()
+
     async def read(self) -> ArmReading:
         """All six joints (both chains in parallel), with one HerkuleX status per call."""
         try:

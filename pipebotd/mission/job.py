@@ -90,8 +90,10 @@ async def mission_job(daemon: Daemon) -> int:
                         outcome = await runner.run()
                 else:
                     outcome = await runner.run()
-            except TimeoutError:
-                return _fail(daemon, f"stopped after --duration {daemon.options.duration_s} s")
+            except TimeoutError:  # a requested stop, like SIGTERM: not a failure
+                log.warning("stopped", reason=f"--duration {daemon.options.duration_s} s elapsed")
+                daemon.summary["stopped"] = f"after --duration {daemon.options.duration_s} s"
+                return 0
             except Exception as exc:  # a bug: say so, keep the recording, exit non-zero
                 inner = exc
                 while isinstance(inner, BaseExceptionGroup) and inner.exceptions:

@@ -277,7 +277,7 @@ class MissionRunner:
             try:
                 try:
                     await self._bring_up()
-                except (DriverError, TimeoutError) as exc:
+                except (DriverError, TimeoutError, ArmTripped) as exc:
                     self._outcome = tm.Finish(tm.Outcome.FAILURE, f"bring-up failed: {exc}")
                     self._say(self._outcome.reason)
                     self._finished.set()
@@ -529,6 +529,7 @@ class MissionRunner:
         period = 1.0 / FLY_RATE_HZ
         t0 = time.monotonic()
         end = follower.end
+        lost_since: float | None = None
         while True:
             t = time.monotonic() - t0
             carrot = follower.at_time(t)
@@ -539,8 +540,14 @@ class MissionRunner:
                 speed = math.hypot(*now.velocity_e)
                 if d < ARRIVAL_TOLERANCE_M and speed < 0.2:
                     return
-            if not ap.offboard_engaged and t > 0.5:
-                raise PhaseError(f"offboard left during the flight (mode {ap.flight_mode})")
+            if ap.offboard_engaged or t < 0.5:
+                lost_since = None
+            elif ap.link_ok and not ap.pilot_in_control:
+                # Out of offboard with the link up and no pilot: give the monitor a moment to
+                # name a cause (link, pilot, watchdog) before failing the phase.
+                lost_since = lost_since if lost_since is not None else time.monotonic()
+                if time.monotonic() - lost_since > 1.0:
+                    raise PhaseError(f"offboard left during the flight (mode {ap.flight_mode})")
             await asyncio.sleep(period)
 
     async def _land(self, phase: tm.Phase) -> None:
@@ -709,6 +716,7 @@ class MissionRunner:
         pose = base_pose_in_array(
             est.position_e, est.rpy_rad[2], array.origin_e, math.radians(array.yaw_deg)
         )
+        await self.arm.recover()
         reading = await self.arm.read()
         cfg = self.cfg.arm_control
         try:
@@ -784,6 +792,7 @@ class MissionRunner:
 
     async def _retract(self) -> None:
         cfg = self.cfg.arm_control
+        await self.arm.recover()
         reading = await self.arm.read()
         if self._deployed is not None:
             gen = self._deployed.retrieve(self.kin, cfg, reading.joints)

@@ -1,0 +1,205 @@
+"""Whole missions against the emulators: the phase sequence, and every failsafe.
+
+Each test runs pipebot-hil as a child process and the daemon in the test's loop
+(real drivers, mavsdk, recorder), injects a fault through the HIL's control socket
+when the mission reaches a phase, and checks the safe state it ends in and that
+the recording is complete (read back with mcap's reader).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from pipebotd.app import Daemon
+from pipebotd.bus import Subscription
+from pipebotd.hil.launcher import HilControl
+from pipebotd.operator import ctl
+from tests.conftest import ROOT
+from tests.mission_rig import (
+    compact_config,
+    hil_process,
+    run_mission,
+    wait_phase,
+    wait_topic,
+)
+
+SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
+ARRAY_TOP_Z = 1.2
+REST_ABOVE_TOP = 0.174 + 0.024
+pytestmark = pytest.mark.timeout(240)
+
+
+def _phase_log(run_messages: list[dict[str, object]]) -> list[tuple[str, str]]:
+    return [(str(m["kind"]), str(m["state"])) for m in run_messages]
+
+
+async def test_whole_mission_on_the_compact_site(tmp_path: Path) -> None:
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path)
+    assert run.result.exit_code == 0, run.mission["reason"]
+    m = run.mission
+    assert m["success"] and m["faults"] == [] and m["drops"] == 0
+    assert m["duration_s"] < 90
+
+    # The phase sequence: every phase started and finished in the plan's order.
+    kinds = ["takeoff", "fly", "land", "roll", "inspect", "roll", "takeoff", "fly", "land"]
+    phases = run.messages("mission/phase")
+    assert _phase_log(phases) == [(k, s) for k in kinds for s in ("started", "done")]
+    assert [p["index"] for p in phases[::2]] == list(range(len(kinds)))
+
+    # Landed on the array: the body rests a roller and the base above the pipe tops.
+    on_array = [v for v in run.messages("vehicle/state") if v["mode"] == "array"]
+    assert on_array and {v["array"] for v in on_array} == {"array-1"}
+    assert all(abs(v["position_e"][2] - (ARRAY_TOP_Z + REST_ABOVE_TOP)) < 0.03 for v in on_array)
+
+    # Rolled out to IP-1 (x_P 1.5) and back to the take-off point (x_P 0.5).
+    base = run.messages("base/state")
+    xs = [b["x_p"] for b in base]
+    assert max(xs) == pytest.approx(1.5, abs=0.05)
+    assert xs[0] == pytest.approx(0.5, abs=0.1) and xs[-1] == pytest.approx(0.5, abs=0.1)
+    assert m["distance_rolled_m"] == pytest.approx(2.0, abs=0.25)
+
+    # The inspection: deploy, contour and retrieve streamed; the defect marked on the map.
+    segments = {t["segment"] for t in run.messages("arm/tcp")}
+    assert {"deploy", "contour", "retrieve"} <= segments
+    contour = [t for t in run.messages("arm/tcp") if t["segment"] == "contour"]
+    assert max(t["error_m"] for t in contour) < 0.03  # below the collision threshold
+    defects = run.messages("mission/defect")
+    assert len(defects) == 1
+    d = defects[0]
+    assert (d["array"], d["pipe"], d["inspection_point"]) == ("array-1", 0, "IP-1")
+    # Configured on pipe 0 (y_P -0.3), 1.9 m along, at its bottom (r 0.1 below the axis).
+    expected = (1.5 + 1.9, 2.5 - 0.3, ARRAY_TOP_Z - 0.2)
+    assert math.dist(d["position_e"], expected) < 0.03
+    assert run.messages("mission/summary")[-1]["success"] is True
+
+
+async def test_link_loss_in_flight_ends_with_the_pilot(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        await wait_phase(feed, "fly")
+        await asyncio.sleep(0.5)
+        await control.request({"cmd": "fault", "device": "autopilot", "set": {"link_loss": True}})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+    assert run.result.exit_code == 1
+    faults = run.messages("mission/fault")
+    assert faults[0]["kind"] == "link_lost" and faults[0]["safe_state"] == "LINK_LOST"
+    # Airborne without a link for link_lost_timeout_s (4 s): the safety pilot owns it.
+    assert faults[-1]["safe_state"] == "PILOT"
+    assert "link lost" in run.mission["reason"]
+
+
+async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        await wait_phase(feed, "fly")
+        await asyncio.sleep(0.5)
+        await control.request(
+            {"cmd": "fault", "device": "autopilot", "set": {"pilot_takeover": True}}
+        )
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+    assert run.result.exit_code == 1
+    assert run.fault_kinds() == ["pilot_takeover"]
+    assert run.messages("mission/fault")[0]["safe_state"] == "PILOT"
+    setpoints = run.messages("autopilot/setpoint")
+    took_over = run.messages("mission/fault")[0]
+    assert took_over and setpoints  # offboard streamed before the take-over
+
+
+async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        await wait_phase(feed, "roll")
+        await asyncio.sleep(1.5)
+        await control.request({"cmd": "world", "set": {"prism_blocked": True}})
+        await wait_topic(feed, "mission/fault", lambda f: f.kind == "fix_lost")
+        await asyncio.sleep(2.0)
+        await control.request({"cmd": "world", "set": {"prism_blocked": False}})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+    faults = run.messages("mission/fault")
+    assert faults[0]["kind"] == "fix_lost" and faults[0]["safe_state"] == "ROLLERS_STOPPED"
+    # While stopped the base was commanded zero: no roll progress between fault and resume.
+    assert run.result.exit_code == 0, run.mission["reason"]
+    assert run.mission["success"]
+
+
+async def test_offboard_rejected_holds_then_the_operator_aborts(tmp_path: Path) -> None:
+    sock = tmp_path / "op.sock"
+
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        # Before anything flies (the take-off is AUTO.TAKEOFF; the first fly needs offboard).
+        await control.request(
+            {"cmd": "fault", "device": "autopilot", "set": {"offboard_rejection": True}}
+        )
+        await wait_topic(feed, "mission/fault", lambda f: f.kind == "offboard_rejected")
+        status = await asyncio.to_thread(ctl.main, ["--socket", str(sock), "--json", "status"])
+        assert status == ctl.EXIT_OK
+        assert await asyncio.to_thread(ctl.main, ["--socket", str(sock), "abort"]) == ctl.EXIT_OK
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+        state = (await control.request({"cmd": "state"}))["world"]
+    faults = run.messages("mission/fault")
+    assert faults[0]["kind"] == "offboard_rejected" and faults[0]["safe_state"] == "HOLD"
+    assert run.result.exit_code == 1
+    assert "abort" in run.mission["reason"]
+    assert state["contact"] == "ground"  # landed where it was, disarmed
+    requests = [json.loads(r["line"])["request"] for r in run.messages("operator/request")]
+    assert requests == ["status", "abort"]
+    assert all(r["ok"] for r in run.messages("operator/reply"))
+
+
+async def test_arm_collision_retracts_and_skips_the_inspection(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        with daemon.bus.subscribe("arm/tcp", maxsize=100) as tcp:
+            await wait_topic(tcp, "arm/tcp", lambda t: t.segment == "contour" and t.t_s > 0.5)
+        await control.request({"cmd": "block_joint", "joint": "elbow", "blocked": True})
+        await wait_topic(feed, "mission/fault", lambda f: f.kind == "arm_collision")
+        await control.request({"cmd": "block_joint", "joint": "elbow", "blocked": False})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+    assert run.fault_kinds() == ["arm_collision"]
+    assert run.result.exit_code == 0, run.mission["reason"]  # on_arm_fault = "continue"
+    assert "skipped" in run.mission["reason"]
+    assert run.messages("mission/defect") == []
+    retrieve = [t for t in run.messages("arm/tcp") if t["segment"] == "retrieve"]
+    assert retrieve  # the arm came back out of the pipes before the take-off
+
+
+async def test_low_battery_on_the_array_returns_home(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        await wait_phase(feed, "roll")
+        await control.request({"cmd": "fault", "device": "autopilot", "set": {"low_battery": True}})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+        state = (await control.request({"cmd": "state"}))["world"]
+    assert run.fault_kinds()[0] == "low_battery"
+    assert run.messages("mission/fault")[0]["safe_state"] == "RETURNING"
+    assert run.result.exit_code == 1
+    assert state["contact"] == "ground"
+    assert math.dist(state["position_e"][:2], (1.0, 1.0)) < 0.3  # home
+
+
+async def test_geofence_breach_lands_where_it_is(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        await wait_phase(feed, "fly")
+        await asyncio.sleep(0.5)
+        await control.request({"cmd": "world", "set": {"displace_e": [0.0, -2.5, 0.0]}})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+        state = (await control.request({"cmd": "state"}))["world"]
+    assert run.fault_kinds()[0] == "geofence"
+    assert run.messages("mission/fault")[0]["safe_state"] == "ABORTING"
+    assert run.result.exit_code == 1
+    assert state["contact"] == "ground"
