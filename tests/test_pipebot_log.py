@@ -88,7 +88,8 @@ def dry_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         text=True,
         timeout=60,
     )
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    # the mission is cut short before its first phase (bring-up alone takes longer): exit 1
+    assert proc.returncode == 1 and "stopped after --duration" in proc.stdout, proc.stderr[-2000:]
     (path,) = d.glob("*.mcap")
     return path
 
@@ -183,7 +184,9 @@ def test_info_shows_the_run_at_a_glance(nominal: Path, capsys: pytest.CaptureFix
     assert rep.run_summary is not None and rep.run_summary["success"] is True
     rc, out, _ = run_cli(capsys, "info", str(nominal))
     assert rc == 0
-    assert "phases (13):" in out and "inspect IP-2" in out and "fix_lost in phase 6 -> hold" in out
+    assert "phases (13 of 13; numbered as on the console):" in out and "inspect IP-2" in out
+    assert "fix_lost in phase 7 -> hold" in out  # index 6 is the console's "phase 7/13"
+    assert " 5/13 " in out and "(plan " in out
     assert "drops:     3 (vehicle/state 3)" in out and "corrosion 30 mm on array-1 pipe 1" in out
     rc, out, _ = run_cli(capsys, "info", str(nominal), "--json")
     assert rc == 0 and json.loads(out)["phases"][12]["name"] == "land"
@@ -300,16 +303,19 @@ def test_pose_end_effector_base_and_lag_figures(nominal: Path, tmp_path: Path) -
 
 
 def test_plot_skips_figures_a_recording_cannot_draw(
-    dry_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    scenario: Scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    rc, out, _ = run_cli(capsys, "plot", str(dry_run), "--out", str(tmp_path))
+    keep = {"daemon/loop_lag", "log", "site/scene", "mission/plan"}
+    events = (e for e in nominal_run(scenario) if e[0] in keep)
+    bare = record_run(events, tmp_path / "rec", name="bare")
+    rc, out, _ = run_cli(capsys, "plot", str(bare), "--out", str(tmp_path / "png"))
     assert rc == 0
     assert (
         "skipped path.png (Fig. 27/29: planned vs executed path): "
         "the recording has no vehicle/state messages" in out
     )
     assert "skipped end_effector.png" in out and "skipped base_path.png" in out
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["loop_lag.png"]
+    assert sorted(p.name for p in (tmp_path / "png").iterdir()) == ["loop_lag.png"]
 
 
 def test_plot_memory_is_bounded(nominal: Path) -> None:
@@ -652,8 +658,8 @@ def test_pipebot_log_runs_as_a_process(nominal: Path, tmp_path: Path) -> None:
         )
 
     out = run("info", str(nominal))
-    assert out.returncode == 0 and "phases (13):" in out.stdout
+    assert out.returncode == 0 and "phases (13 of 13;" in out.stdout
     out = run("plot", str(nominal), "--out", str(tmp_path), "--only", "nosuch")
     assert out.returncode == 2 and "unknown figure" in out.stderr
     out = run("export", str(nominal), "--topic", "mission/defect", "--format", "jsonl")
-    assert out.returncode == 0 and json.loads(out.stdout)["kind"] == "corrosion"
+    assert out.returncode == 0 and json.loads(out.stdout.splitlines()[0])["kind"] == "corrosion"

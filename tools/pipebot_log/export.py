@@ -1,5 +1,7 @@
 """``pipebot-log export``: one topic out as a table (CSV) or as JSON lines.
 
+Every row starts with ``log_time_ns`` and ``log_t_s`` (seconds since the
+recording's first message); the message's own fields follow, untouched.
 CSV flattens nested fields into dotted columns (``position_e.0``,
 ``pose.position.x``); lists longer than ``max_list`` stay one JSON cell. The
 columns are collected in a first pass over the topic, so the file is streamed
@@ -17,6 +19,9 @@ from typing import Any, TextIO
 from pipebot_log.reading import Recording, RecordingError
 
 MAX_LIST = 16
+LOG_T_COLUMN = "log_t_s"
+"""Seconds since the first message of the recording (log time)."""
+_OWN = frozenset({"log_time_ns", LOG_T_COLUMN})
 
 
 def flatten(value: Any, prefix: str = "", max_list: int = MAX_LIST) -> Iterator[tuple[str, Any]]:
@@ -58,13 +63,14 @@ def export(path: Path, topic: str, out: TextIO, fmt: str = "csv", max_list: int 
         for m in rec.messages([topic]):
             for key, _ in flatten(m.body, max_list=max_list):
                 columns.setdefault(key, None)
-        fields = ["log_time_ns", "t_s", *columns]
+        # the recording's own columns must not shadow a message field (arm/tcp has a t_s)
+        fields = ["log_time_ns", LOG_T_COLUMN, *(k for k in columns if k not in _OWN)]
         writer = csv.DictWriter(out, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         for m in rec.messages([topic]):
             row: dict[str, Any] = dict(flatten(m.body, max_list=max_list))
             row["log_time_ns"] = m.log_time_ns
-            row["t_s"] = f"{(m.log_time_ns - (t0 or m.log_time_ns)) / 1e9:.6f}"
+            row[LOG_T_COLUMN] = f"{(m.log_time_ns - (t0 or m.log_time_ns)) / 1e9:.6f}"
             writer.writerow(row)
             n += 1
         return n

@@ -20,6 +20,7 @@ PHASE_TOPIC = "mission/phase"
 DEFECT_TOPIC = "mission/defect"
 FAULT_TOPIC = "mission/fault"
 SUMMARY_TOPIC = "mission/summary"
+PLAN_TOPIC = "mission/plan"
 DROPS_TOPIC = "bus/drops"
 
 
@@ -32,6 +33,9 @@ class PhaseRow:
     """Since the start of the recording."""
     duration_s: float | None
     state: str
+    mission_s: float | None = None
+    total: int = 0
+    """The phase's start on the mission clock (``elapsed_s``: what the daemon's console shows)."""
 
 
 @dataclass
@@ -56,6 +60,8 @@ class InfoReport:
     drops_total: int | None = None
     drops_per_topic: dict[str, int] = field(default_factory=dict)
     run_summary: dict[str, Any] | None = None
+    planned: dict[str, float] = field(default_factory=dict)
+    """The (last) plan's distance_flown_m, distance_rolled_m, energy_j and segment count."""
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -87,19 +93,41 @@ class InfoReport:
         )
         if self.run_summary is not None:
             s = self.run_summary
+            pl = self.planned
+
+            def vs(key: str, fmt: str) -> str:
+                return f" (plan {pl[key]:{fmt}})" if key in pl else ""
+
             out.append(
                 f"result:    {'success' if s.get('success') else 'FAILED'} — "
-                f"{s.get('reason', '')}; flown {s.get('distance_flown_m', 0):.1f} m, "
-                f"rolled {s.get('distance_rolled_m', 0):.1f} m, "
-                f"energy {s.get('energy_j', 0):.0f} J"
+                f"{s.get('reason', '')}; flown {s.get('distance_flown_m', 0):.1f} m"
+                f"{vs('distance_flown_m', '.1f')}, rolled {s.get('distance_rolled_m', 0):.1f} m"
+                f"{vs('distance_rolled_m', '.1f')}, energy {s.get('energy_j', 0):.0f} J"
+                f"{vs('energy_j', '.0f')}"
+            )
+        elif self.planned:
+            pl = self.planned
+            out.append(
+                f"plan:      {pl.get('segments', 0):.0f} segments, flown "
+                f"{pl.get('distance_flown_m', 0):.1f} m, rolled {pl.get('distance_rolled_m', 0):.1f} m,"
+                f" energy {pl.get('energy_j', 0):.0f} J (no {SUMMARY_TOPIC}: the run did not end)"
             )
         if self.phases:
-            out.append(f"phases ({len(self.phases)}):")
-            out.append(f"  {'#':>3}  {'start':>9}  {'duration':>9}  {'kind':<8} {'state':<8} name")
+            first = self.phases[0]
+            if first.mission_s is not None:
+                origin = first.start_s - first.mission_s
+                out.append(
+                    f"mission:   clock starts {origin:.1f} s into the recording "
+                    "(times below are since the recording's start)"
+                )
+            total = self.phases[0].total or len(self.phases)
+            out.append(f"phases ({len(self.phases)} of {total}; numbered as on the console):")
+            out.append(f"  {'#':>5}  {'start':>9}  {'duration':>9}  {'kind':<8} {'state':<8} name")
             for p in self.phases:
                 dur = "-" if p.duration_s is None else f"{p.duration_s:.1f} s"
+                num = f"{p.index + 1}/{total}"
                 out.append(
-                    f"  {p.index:>3}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} "
+                    f"  {num:>5}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} "
                     f"{p.name}"
                 )
         else:
@@ -112,8 +140,10 @@ class InfoReport:
         if self.faults:
             out.append(f"faults ({len(self.faults)}):")
             for f in self.faults:
+                ph = f.get("phase")
+                where = f"in phase {ph + 1}" if isinstance(ph, int) else "outside any phase"
                 out.append(
-                    f"  {f['t_s']:>7.1f} s  {f.get('kind')} in phase {f.get('phase')} -> "
+                    f"  {f['log_t_s']:>7.1f} s  {f.get('kind')} {where} -> "
                     f"{f.get('safe_state')}  {f.get('detail', '')}".rstrip()
                 )
         else:
@@ -123,7 +153,7 @@ class InfoReport:
             for d in self.defects:
                 x, y, z = d.get("position_e", (0, 0, 0))
                 out.append(
-                    f"  {d['t_s']:>7.1f} s  {d.get('kind')} {d.get('size_m', 0) * 1000:.0f} mm on "
+                    f"  {d['log_t_s']:>7.1f} s  {d.get('kind')} {d.get('size_m', 0) * 1000:.0f} mm on "
                     f"{d.get('array')} pipe {d.get('pipe')} at E ({x:.2f}, {y:.2f}, {z:.2f}) "
                     f"[{d.get('inspection_point')}]"
                 )
@@ -139,6 +169,10 @@ class InfoReport:
         return out
 
 
+def _float_or_none(v: Any) -> float | None:
+    return float(v) if isinstance(v, int | float) else None
+
+
 def _phases(rec: Recording, t0: int) -> list[PhaseRow]:
     rows: list[PhaseRow] = []
     open_rows: dict[int, PhaseRow] = {}
@@ -148,7 +182,14 @@ def _phases(rec: Recording, t0: int) -> list[PhaseRow]:
         t_s = (m.log_time_ns - t0) / 1e9
         if b.get("state") == "started":
             row = PhaseRow(
-                idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, "running"
+                idx,
+                str(b.get("name", "")),
+                str(b.get("kind", "")),
+                t_s,
+                None,
+                "running",
+                _float_or_none(b.get("elapsed_s")),
+                int(b.get("total", 0)),
             )
             rows.append(row)
             open_rows[idx] = row
@@ -158,6 +199,7 @@ def _phases(rec: Recording, t0: int) -> list[PhaseRow]:
                 row_or_none = PhaseRow(
                     idx, str(b.get("name", "")), str(b.get("kind", "")), t_s, None, ""
                 )
+                row_or_none.total = int(b.get("total", 0))
                 rows.append(row_or_none)
             else:
                 row_or_none.duration_s = t_s - row_or_none.start_s
@@ -186,12 +228,18 @@ def info(path: Path) -> InfoReport:
         report.phases = _phases(rec, t0)
         for m in rec.messages([DEFECT_TOPIC, FAULT_TOPIC]):
             entry = dict(m.body)
-            entry["t_s"] = (m.log_time_ns - t0) / 1e9
+            entry["log_t_s"] = (m.log_time_ns - t0) / 1e9
             (report.defects if m.topic == DEFECT_TOPIC else report.faults).append(entry)
         drops = rec.last(DROPS_TOPIC)
         if drops is not None:
             report.drops_total = int(drops.body.get("total", 0))
             report.drops_per_topic = dict(drops.body.get("per_topic", {}))
+        plan = rec.last(PLAN_TOPIC)
+        if plan is not None and isinstance(plan.body, dict):
+            for key in ("distance_flown_m", "distance_rolled_m", "energy_j"):
+                if isinstance(plan.body.get(key), int | float):
+                    report.planned[key] = float(plan.body[key])
+            report.planned["segments"] = float(len(plan.body.get("segments") or []))
         summary = rec.last(SUMMARY_TOPIC)
         if summary is not None:
             report.run_summary = summary.body
