@@ -109,7 +109,7 @@ print(rec.start(), flush=True)
 bus = Bus(); bus.add_listener(rec.listener)
 for i, (topic, msg, t) in enumerate(nominal_run(sc)):
     bus.publish(topic, msg, log_time_ns=t)
-    if i % 20 == 0:
+    if i % 5 == 0:
         time.sleep(0.01)
 time.sleep(60)
 """
@@ -178,7 +178,7 @@ def test_info_shows_the_run_at_a_glance(nominal: Path, capsys: pytest.CaptureFix
     assert rep.phases[4].duration_s == pytest.approx(12.0, abs=0.1)
     assert sum(p.duration_s or 0 for p in rep.phases) == pytest.approx(rep.duration_s, abs=0.1)
     assert [f["kind"] for f in rep.faults] == ["fix_lost"] and rep.faults[0]["phase"] == 6
-    assert rep.defects[0]["array"] == "array-1" and rep.defects[0]["kind"] == "corrosion"
+    assert rep.defects[0]["array"] == "array-1" and rep.defects[0]["kind"] == "defect"
     assert rep.drops_total == 3 and rep.drops_per_topic == {"vehicle/state": 3}
     assert rep.topics["vehicle/state"] == len(raw_messages(nominal, "vehicle/state"))
     assert rep.run_summary is not None and rep.run_summary["success"] is True
@@ -187,9 +187,9 @@ def test_info_shows_the_run_at_a_glance(nominal: Path, capsys: pytest.CaptureFix
     assert "phases (13 of 13; numbered as on the console):" in out and "inspect IP-2" in out
     assert "fix_lost in phase 7 -> hold" in out  # index 6 is the console's "phase 7/13"
     assert " 5/13 " in out and "(plan " in out
-    assert "drops:     3 (vehicle/state 3)" in out and "corrosion 30 mm on array-1 pipe 1" in out
+    assert "drops:     3 (vehicle/state 3)" in out and "defect 30 mm on array-1 pipe 1" in out
     rc, out, _ = run_cli(capsys, "info", str(nominal), "--json")
-    assert rc == 0 and json.loads(out)["phases"][12]["name"] == "land"
+    assert rc == 0 and json.loads(out)["phases"][12]["name"] == "land at home"
 
 
 def test_info_reads_only_the_chunks_of_its_topics(nominal: Path, tmp_path: Path) -> None:
@@ -277,13 +277,15 @@ def test_pose_end_effector_base_and_lag_figures(nominal: Path, tmp_path: Path) -
     assert len(spans) == 13
     z = _lines(pos, "position:z")[0].get_ydata()
     assert min(z) < 0.1 and max(z) == pytest.approx(3.0, abs=0.1)  # ground to cruise altitude
-    tcp_path, tcp_time = res.figures["end_effector"].axes
+    tcp_path, _tcp_time, tcp_err = res.figures["end_effector"].axes
     assert (tcp_path.get_xlabel(), tcp_path.get_ylabel()) == ("y0 [m]", "z0 [m]")
     ref = np.hstack([ln.get_xydata() for ln in _lines(tcp_path, "reference")]).reshape(-1, 2)
     meas = np.hstack([ln.get_xydata() for ln in _lines(tcp_path, "measured")]).reshape(-1, 2)
-    assert len(ref) == len(meas) == 1200
+    assert len(ref) == len(meas) == 800  # the contours (2 × 8 s at 50 Hz); the rest faint
+    assert sum(len(ln.get_xdata()) for ln in _lines(tcp_path, "other")) == 400
     assert np.sqrt(np.mean(np.sum((ref - meas) ** 2, axis=1))) < 0.02
-    assert "error" in {ln.get_gid() for ln in tcp_time.get_lines()}
+    assert {"error", "error:contour"} <= {ln.get_gid() for ln in tcp_err.get_lines()}
+    assert tcp_err.get_ylabel() == "TCP error [mm]"
     base_axes = res.figures["base_path"].axes
     assert [ax.get_title() for ax in base_axes] == ["array-1: frame {P}", "array-2: frame {P}"]
     plan = raw_messages(nominal, "mission/plan")[0]
@@ -662,4 +664,4 @@ def test_pipebot_log_runs_as_a_process(nominal: Path, tmp_path: Path) -> None:
     out = run("plot", str(nominal), "--out", str(tmp_path), "--only", "nosuch")
     assert out.returncode == 2 and "unknown figure" in out.stderr
     out = run("export", str(nominal), "--topic", "mission/defect", "--format", "jsonl")
-    assert out.returncode == 0 and json.loads(out.stdout.splitlines()[0])["kind"] == "corrosion"
+    assert out.returncode == 0 and json.loads(out.stdout.splitlines()[0])["kind"] == "defect"

@@ -109,8 +109,9 @@ class InfoReport:
             pl = self.planned
             out.append(
                 f"plan:      {pl.get('segments', 0):.0f} segments, flown "
-                f"{pl.get('distance_flown_m', 0):.1f} m, rolled {pl.get('distance_rolled_m', 0):.1f} m,"
-                f" energy {pl.get('energy_j', 0):.0f} J (no {SUMMARY_TOPIC}: the run did not end)"
+                f"{pl.get('distance_flown_m', 0):.1f} m, rolled "
+                f"{pl.get('distance_rolled_m', 0):.1f} m, energy {pl.get('energy_j', 0):.0f} J "
+                f"(no {SUMMARY_TOPIC}: the run did not end)"
             )
         if self.phases:
             first = self.phases[0]
@@ -127,8 +128,7 @@ class InfoReport:
                 dur = "-" if p.duration_s is None else f"{p.duration_s:.1f} s"
                 num = f"{p.index + 1}/{total}"
                 out.append(
-                    f"  {num:>5}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} "
-                    f"{p.name}"
+                    f"  {num:>5}  {p.start_s:>7.1f} s  {dur:>9}  {p.kind:<8} {p.state:<8} {p.name}"
                 )
         else:
             out.append(f"phases:    none (no {PHASE_TOPIC} messages)")
@@ -153,7 +153,8 @@ class InfoReport:
             for d in self.defects:
                 x, y, z = d.get("position_e", (0, 0, 0))
                 out.append(
-                    f"  {d['log_t_s']:>7.1f} s  {d.get('kind')} {d.get('size_m', 0) * 1000:.0f} mm on "
+                    f"  {d['log_t_s']:>7.1f} s  {d.get('kind')} "
+                    f"{d.get('size_m', 0) * 1000:.0f} mm on "
                     f"{d.get('array')} pipe {d.get('pipe')} at E ({x:.2f}, {y:.2f}, {z:.2f}) "
                     f"[{d.get('inspection_point')}]"
                 )

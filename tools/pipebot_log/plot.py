@@ -51,6 +51,15 @@ COLOURS = {
     "executed:ground": "0.5",
 }
 LAG_EDGES_MS = np.geomspace(0.01, 1000.0, 61)
+TCP_SEGMENTS = ("positioning", "deploy", "contour", "retrieve", "benchmark")
+"""``TcpSample.segment`` values, coded by their position in the series."""
+PHASE_COLOURS = {
+    "takeoff": "tab:cyan",
+    "fly": "tab:blue",
+    "land": "tab:olive",
+    "roll": "tab:green",
+    "inspect": "tab:purple",
+}
 
 FIGURES: dict[str, tuple[str, tuple[str, ...]]] = {
     "path": ("Fig. 27/29: planned vs executed path", (VEHICLE,)),
@@ -103,8 +112,8 @@ class Collected:
     phases: list[Phase] = field(default_factory=list)
     vehicle: DecimatedSeries = field(default_factory=lambda: DecimatedSeries(8))
     """t, x, y, z, roll, pitch, yaw, mode."""
-    tcp: DecimatedSeries = field(default_factory=lambda: DecimatedSeries(9))
-    """t, trajectory number, t_s, ref x y z, measured x y z."""
+    tcp: DecimatedSeries = field(default_factory=lambda: DecimatedSeries(10))
+    """t, trajectory number, t_s, ref x y z, measured x y z, segment (index in TCP_SEGMENTS)."""
     tcp_error: DecimatedSeries = field(default_factory=lambda: DecimatedSeries(2))
     base: dict[str, DecimatedSeries] = field(default_factory=dict)
     """per array: t, x_p, y_p, x_ref, y_ref."""
@@ -118,7 +127,7 @@ def collect(rec: Recording, max_points: int = 20_000) -> Collected:
     rng = rec.time_range_ns()
     c = Collected(rng[0] if rng else 0)
     c.vehicle = DecimatedSeries(8, max_points)
-    c.tcp = DecimatedSeries(9, max_points)
+    c.tcp = DecimatedSeries(10, max_points)
     c.tcp_error = DecimatedSeries(2, max_points)
     for k in ("p50_ms", "p99_ms", "max_ms"):
         c.lag_hist[k] = np.zeros(len(LAG_EDGES_MS) - 1)
@@ -143,12 +152,13 @@ def collect(rec: Recording, max_points: int = 20_000) -> Collected:
         elif m.topic == TCP:
             key = (b.get("segment"), b.get("inspection_point"))
             t_s = float(b.get("t_s", 0.0))
-            if key[1] != (tcp_key[1] if tcp_key else None) or (key == tcp_key and t_s < tcp_last_t):
+            if key != tcp_key or t_s < tcp_last_t:
                 tcp_traj += 1
             tcp_key, tcp_last_t = key, t_s
             rx, ry, rz = b["reference_0"]
             mx, my, mz = b["measured_0"]
-            c.tcp.add(t, float(tcp_traj), t_s, rx, ry, rz, mx, my, mz)
+            seg_code = TCP_SEGMENTS.index(key[0]) if key[0] in TCP_SEGMENTS else -1
+            c.tcp.add(t, float(tcp_traj), t_s, rx, ry, rz, mx, my, mz, float(seg_code))
             c.tcp_error.add(
                 t, float(b.get("error_m", math.dist(b["reference_0"], b["measured_0"])))
             )
@@ -337,14 +347,15 @@ def figure_path(c: Collected, pipes: list[Array]) -> tuple[Figure, PathDeviation
 
 
 def _shade_phases(ax: Any, phases: list[Phase], t_end: float, label: bool) -> None:
+    """Each phase shaded in its kind's colour; labelled 1…N as on the daemon's console."""
     for k, ph in enumerate(phases):
         end = ph.end_s if ph.end_s is not None else t_end
-        colour = {"roll": "tab:green", "inspect": "tab:purple"}.get(ph.kind, "tab:blue")
+        colour = PHASE_COLOURS.get(ph.kind, "0.6")
         ax.axvspan(
             ph.start_s,
             end,
             color=colour,
-            alpha=0.08 if k % 2 else 0.16,
+            alpha=0.10 if k % 2 else 0.18,
             lw=0,
             gid=f"phase:{ph.index}",
         )
@@ -352,7 +363,7 @@ def _shade_phases(ax: Any, phases: list[Phase], t_end: float, label: bool) -> No
             ax.text(
                 (ph.start_s + end) / 2,
                 1.0,
-                str(ph.index),
+                str(ph.index + 1),
                 transform=ax.get_xaxis_transform(),
                 ha="center",
                 va="bottom",
@@ -376,47 +387,92 @@ def figure_pose(c: Collected) -> Figure:
     att.set_ylabel("attitude [deg]")
     att.set_xlabel("time [s]")
     pos.legend(loc="upper right", fontsize=8)
-    att.legend(loc="upper right", fontsize=8)
+    if not c.phases:
+        att.legend(loc="upper right", fontsize=8)
     pos.grid(True, alpha=0.3)
     att.grid(True, alpha=0.3)
-    note = f", {len(c.phases)} phases shaded" if c.phases else " (no mission/phase messages)"
+    if c.phases:
+        from matplotlib.patches import Patch
+
+        kinds = [k for k in PHASE_COLOURS if any(p.kind == k for p in c.phases)]
+        att.add_artist(att.legend(loc="upper right", fontsize=8))
+        att.legend(
+            handles=[Patch(color=PHASE_COLOURS[k], alpha=0.3, label=k) for k in kinds],
+            loc="lower right",
+            fontsize=8,
+            ncol=len(kinds),
+            title="phases",
+            title_fontsize=8,
+        )
+    note = (
+        f", phases 1–{len(c.phases)} shaded by kind" if c.phases else " (no mission/phase messages)"
+    )
     fig.suptitle(f"Position and attitude vs time{note}")
     return fig
 
 
+def _rms_mm(err: Array) -> float:
+    return float(np.sqrt(np.mean(err**2)) * 1000) if len(err) else math.nan
+
+
 def figure_end_effector(c: Collected) -> Figure:
+    """Fig. 31: the contour(s) in the Y0–Z0 plane (other arm motions faint), y0 and z0 against
+    time with their references, and the TCP error in mm per motion segment."""
     a = c.tcp.array()
-    fig = _figure(12, 5)
-    path, time_ax = fig.subplots(1, 2)
-    for n in np.unique(a[:, 1]):
-        seg = a[a[:, 1] == n]
+    fig = _figure(13, 6.5)
+    grid = fig.add_gridspec(2, 2, width_ratios=(1, 1.4), height_ratios=(2, 1))
+    path = fig.add_subplot(grid[:, 0])
+    time_ax = fig.add_subplot(grid[0, 1])
+    err_ax = fig.add_subplot(grid[1, 1], sharex=time_ax)
+    contour = TCP_SEGMENTS.index("contour")
+    tracked = a[a[:, 9] == contour] if len(a) else a
+    shown = tracked if len(tracked) else a  # a run without a contour: show whatever it holds
+    others = a[a[:, 9] != contour] if len(tracked) else a[:0]
+    first = True
+    for n in np.unique(others[:, 1]):
+        seg = others[others[:, 1] == n]
+        path.plot(
+            seg[:, 7],
+            seg[:, 8],
+            color="0.75",
+            lw=0.8,
+            gid="other",
+            label="deploy / retrieve / other (FK)" if first else None,
+        )
+        first = False
+    for k, n in enumerate(np.unique(shown[:, 1])):
+        seg = shown[shown[:, 1] == n]
         path.plot(
             seg[:, 7],
             seg[:, 8],
             color="tab:red",
-            lw=1,
-            alpha=0.8,
+            lw=1.2,
+            alpha=0.9,
             gid="measured",
-            label="end effector (FK)" if n == a[0, 1] else None,
+            label="end effector (FK)" if k == 0 else None,
         )
         path.plot(
             seg[:, 4],
             seg[:, 5],
             "--",
             color="tab:blue",
-            lw=1.8,
+            lw=1.5,
             zorder=3,
             gid="reference",
-            label="reference" if n == a[0, 1] else None,
+            label="reference" if k == 0 else None,
         )
     path.set_xlabel("y0 [m]")
     path.set_ylabel("z0 [m]")
-    path.set_title("TCP in {0}, plane Y0–Z0")
+    what = "contour tracking" if len(tracked) else "all arm motions"
+    path.set_title(f"TCP in {{0}}, plane Y0–Z0: {what}")
     path.set_aspect("equal", adjustable="datalim")
     path.legend(fontsize=8)
     path.grid(True, alpha=0.3)
     g = break_gaps(a)
-    for k, name, colour in ((4, "y", "tab:orange"), (5, "z", "tab:red")):
+    for k, name, colour, ref_colour in (
+        (4, "y", "tab:orange", "tab:blue"),
+        (5, "z", "tab:red", "tab:purple"),
+    ):
         time_ax.plot(
             g[:, 0], g[:, k + 3], color=colour, lw=1, gid=f"measured:{name}", label=f"{name}0 TCP"
         )
@@ -424,21 +480,39 @@ def figure_end_effector(c: Collected) -> Figure:
             g[:, 0],
             g[:, k],
             "--",
-            color="tab:blue",
+            color=ref_colour,
             lw=1.2,
             zorder=3,
             gid=f"reference:{name}",
             label=f"{name}0 ref",
         )
-    err = c.tcp_error.array()
-    eg = break_gaps(err)
-    time_ax.plot(eg[:, 0], eg[:, 1], color="k", lw=0.8, gid="error", label="|error|")
-    time_ax.set_xlabel("time [s]")
-    time_ax.set_ylabel("position [m]")
+    time_ax.set_ylabel("position in {0} [m]")
     time_ax.legend(fontsize=8, ncol=2)
     time_ax.grid(True, alpha=0.3)
-    rms = float(np.sqrt(np.mean(err[:, 1] ** 2))) if len(err) else math.nan
-    fig.suptitle(f"End-effector trajectory vs reference — RMS error {rms * 1000:.1f} mm")
+    err = c.tcp_error.array()
+    eg = break_gaps(err)
+    err_ax.plot(eg[:, 0], eg[:, 1] * 1000, color="k", lw=0.8, gid="error", label="|error|")
+    e_all = np.linalg.norm(a[:, 3:6] - a[:, 6:9], axis=1) if len(a) else np.empty(0)
+    in_contour = a[:, 9] == contour if len(a) else np.zeros(0, dtype=bool)
+    if in_contour.any():
+        err_ax.plot(
+            a[in_contour, 0],
+            e_all[in_contour] * 1000,
+            ".",
+            ms=2,
+            color="tab:purple",
+            gid="error:contour",
+            label="during contour tracking",
+        )
+    err_ax.set_xlabel("time [s]")
+    err_ax.set_ylabel("TCP error [mm]")
+    err_ax.legend(fontsize=8)
+    err_ax.grid(True, alpha=0.3)
+    rms, rms_c = _rms_mm(e_all), _rms_mm(e_all[in_contour])
+    fig.suptitle(
+        f"End-effector trajectory vs reference (Fig. 31) — RMS error contour {rms_c:.1f} mm, "
+        f"all motions {rms:.1f} mm"
+    )
     return fig
 
 
@@ -487,11 +561,16 @@ def figure_base_path(c: Collected) -> Figure:
 def figure_loop_lag(c: Collected) -> Figure:
     fig = _figure(8, 4.5)
     ax = fig.subplots()
-    for k, colour in (("p50_ms", "tab:green"), ("p99_ms", "tab:orange"), ("max_ms", "tab:red")):
+    for k, colour, ls in (
+        ("p50_ms", "tab:green", "-"),
+        ("max_ms", "tab:red", "-"),
+        ("p99_ms", "tab:orange", "--"),  # drawn last, dashed: equals max below 100 samples/s
+    ):
         ax.stairs(
             c.lag_hist[k],
             LAG_EDGES_MS,
             color=colour,
+            ls=ls,
             lw=1.5,
             gid=f"lag:{k}",
             label=f"{k.replace('_ms', '')} per second",

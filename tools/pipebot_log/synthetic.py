@@ -1,9 +1,14 @@
 """A synthetic, mission-like run for testing and benchmarking the log review.
 
-Until the mission runs for real, this is the recording pipebot-log reviews in
-its tests: the paper's 13-phase run over two arrays (§V-A), built from the real
-message models of the mission contract (``pipebotd.mission.messages``), the
-real :class:`~pipebotd.planning.plan.Plan` and the Foxglove models. The robot
+The paper's 13-phase run over two arrays (§V-A), built from the real message
+models of the mission contract (``pipebotd.mission.messages``), the real
+:class:`~pipebotd.planning.plan.Plan` and the Foxglove models, shaped like what
+``pipebotd --dry-run`` records (``pipebotd.mission.runner``): phase titles from
+the task manager, ``vehicle/state`` at the monitor's 10 Hz with
+``vehicle/pose`` and ``tf`` from :mod:`pipebotd.scene` every other sample,
+``base/state`` at 10 Hz, defects of kind "defect" (the probe cannot tell a
+crack from corrosion), a forced ``bus/drops`` report at the end, and no
+``mission/scene`` unless asked for (the runner does not publish one). The robot
 follows the plan with small noise; the rolling base follows the roll segments'
 waypoints in {P_i} (Fig. 14); the arm tracks the two-pipe contour of
 Eq. 13–15 (Fig. 31) at 50 Hz; the loop lag is reported once a second.
@@ -30,21 +35,16 @@ from pipebotd.config.models import Recorder as RecorderConfig
 from pipebotd.config.scenario import Scenario
 from pipebotd.foxglove import (
     Color,
-    FrameTransform,
-    FrameTransforms,
     LinePrimitive,
     Log,
     LogLevel,
     Point3,
-    Pose,
-    PoseInFrame,
-    Quaternion,
     SceneEntity,
     SceneUpdate,
     Time,
-    Vector3,
 )
 from pipebotd.hil.world import ArrayGeometry, site_geometry
+from pipebotd.mission import task_manager as tm
 from pipebotd.mission.messages import (
     BaseSample,
     DefectMarked,
@@ -57,7 +57,7 @@ from pipebotd.mission.messages import (
 )
 from pipebotd.planning.plan import Plan, Segment, SegmentKind
 from pipebotd.recorder import Recorder
-from pipebotd.scene import site_frames, site_scene
+from pipebotd.scene import body_frames, body_pose, site_frames, site_scene
 
 Event = tuple[str, object, int]
 Vec = tuple[float, float, float]
@@ -72,8 +72,10 @@ ROLL_HEIGHT_M = 0.2
 @dataclass(frozen=True)
 class RunOptions:
     seed: int = 1
-    vehicle_hz: float = 20.0
-    base_hz: float = 20.0
+    vehicle_hz: float = 10.0
+    """The runner's monitor rate (``MONITOR_HZ``)."""
+    base_hz: float = 10.0
+    """The runner publishes every other base command (20 Hz command period)."""
     tcp_hz: float = 50.0
     fly_speed_m_s: float = 1.0
     roll_speed_m_s: float = 0.2
@@ -89,6 +91,9 @@ class RunOptions:
     """Add a failsafe (fix lost during phase 6, hold) to the run."""
     drops: int = 0
     """Bus drops to report in ``bus/drops``."""
+    mission_scene: bool = False
+    """Also publish ``mission/scene`` (planned path and track), which the contract lists but
+    the runner does not publish yet."""
 
 
 def _v(a: np.ndarray) -> Vec:
@@ -169,24 +174,6 @@ def paper_plan(scenario: Scenario, options: RunOptions = RunOptions()) -> Plan:
     )
 
 
-_PHASE_NAMES = {
-    SegmentKind.TAKEOFF: "take-off",
-    SegmentKind.FLY: "go to",
-    SegmentKind.LAND: "land",
-    SegmentKind.ROLL: "roll to",
-    SegmentKind.INSPECT: "inspect",
-}
-
-
-def _phase_name(seg: Segment, nxt: Segment | None) -> str:
-    if seg.kind == SegmentKind.FLY:
-        target = f"landing point on {nxt.array}" if nxt and nxt.array else "home"
-        return f"go to {target}"
-    if seg.kind in (SegmentKind.ROLL, SegmentKind.INSPECT):
-        return f"{_PHASE_NAMES[seg.kind]} {seg.inspection_point}"
-    return _PHASE_NAMES[seg.kind]
-
-
 def contour_reference_0(t_s: float, gap_m: float, amplitude_m: float) -> Vec:
     """The two-pipe contour in {0} (Eq. 13–15), T_A = 3 s, T_B = 5 s, T_C = 8 s."""
     t_a, t_b, t_c = 3.0, 5.0, 8.0
@@ -230,6 +217,8 @@ def nominal_run(
     offset = np.asarray(options.offset_e, dtype=float)
     t = t0_ns
     dt_v = int(1e9 / options.vehicle_hz)
+    arm_base_b = (0.25, 0.0, -0.1)
+    """{0} in {B}, the dry-run config's ``arm_control.arm_base_b_m``."""
     ns = 1_000_000_000
     yield "site/scene", site_scene(scenario, t), t
     yield "tf", site_frames(scenario, t), t
@@ -245,7 +234,8 @@ def nominal_run(
     )
     t += 1000
     yield "mission/plan", plan, t
-    yield "mission/scene", _track_scene(plan, [], t), t
+    if options.mission_scene:
+        yield "mission/scene", _track_scene(plan, [], t), t
     next_lag = t0_ns + ns
     track: list[Vec] = []
     phases: list[PhaseSummary] = []
@@ -265,9 +255,9 @@ def nominal_run(
             )
             next_lag += ns
 
+    titles = [p.title for p in tm.build_phases(plan, tm.TaskConfig())]
     for i, seg in enumerate(plan.segments):
-        nxt = plan.segments[i + 1] if i + 1 < total else None
-        name = _phase_name(seg, nxt)
+        name = titles[i]
         start = t
         kind = seg.kind.value
         yield (
@@ -327,44 +317,13 @@ def nominal_run(
                     mode=mode_k,
                     array=seg.array if on_array else None,
                     phase=i,
-                ),
-                t,
-            )
-            yield (
-                "vehicle/pose",
-                PoseInFrame(
-                    timestamp=Time.from_ns(t),
-                    frame_id="E",
-                    pose=Pose(
-                        position=Vector3(x=p[0], y=p[1], z=p[2]),
-                        orientation=Quaternion.from_rpy(*rpy),
-                    ),
+                    source="total_station" if on_array or mode_k == "ground" else "autopilot",
                 ),
                 t,
             )
             if k % 2 == 0:
-                yield (
-                    "tf",
-                    FrameTransforms(
-                        transforms=[
-                            FrameTransform(
-                                timestamp=Time.from_ns(t),
-                                parent_frame_id="E",
-                                child_frame_id="B",
-                                translation=Vector3(x=p[0], y=p[1], z=p[2]),
-                                rotation=Quaternion.from_rpy(*rpy),
-                            ),
-                            FrameTransform(
-                                timestamp=Time.from_ns(t),
-                                parent_frame_id="B",
-                                child_frame_id="0",
-                                translation=Vector3(x=0.0, y=0.0, z=-0.2),
-                                rotation=Quaternion(),
-                            ),
-                        ]
-                    ),
-                    t,
-                )
+                yield "vehicle/pose", body_pose(t, _v(p), rpy), t
+                yield "tf", body_frames(t, _v(p), rpy, arm_base_b), t
             if k % 10 == 0:
                 track.append(_v(p))
             if (
@@ -429,7 +388,7 @@ def nominal_run(
                             array=g.spec.name,
                             pipe=d.pipe,
                             position_e=_v(pos),
-                            kind=d.kind,
+                            kind="defect",
                             size_m=d.size_m,
                             reading=0.8,
                         )
@@ -470,17 +429,10 @@ def nominal_run(
             PhaseSummary(index=i, name=name, kind=kind, state="done", duration_s=(t - start) / 1e9)
         )
         if i == 4 and options.drops:
-            yield (
-                "bus/drops",
-                BusDrops(
-                    total=options.drops,
-                    per_topic={"vehicle/state": options.drops},
-                    per_subscriber={"mission": options.drops},
-                ),
-                t,
-            )
+            yield "bus/drops", _drops(options.drops), t
     yield from pending
-    yield "mission/scene", _track_scene(plan, track, t), t
+    if options.mission_scene:
+        yield "mission/scene", _track_scene(plan, track, t), t
     yield (
         "mission/summary",
         RunSummary(
@@ -497,12 +449,21 @@ def nominal_run(
         ),
         t,
     )
+    yield "bus/drops", _drops(options.drops), t  # the daemon's forced report at shutdown
     yield (
         "log",
         Log(
             timestamp=Time.from_ns(t), level=LogLevel.INFO, message="mission done", name="synthetic"
         ),
         t,
+    )
+
+
+def _drops(n: int) -> BusDrops:
+    return BusDrops(
+        total=n,
+        per_topic={"vehicle/state": n} if n else {},
+        per_subscriber={"mission": n} if n else {},
     )
 
 
