@@ -248,6 +248,7 @@ def test_check_passes_a_daemon_shaped_recording(daemon_like: Path) -> None:
     rep = check(daemon_like)
     assert rep.ok, rep.lines()
     assert rep.invalid_messages == 0 and rep.bad_chunks == 0
+    assert any("no mission/scene channel" in n for n in rep.notes)
 
 
 def test_plot_on_a_daemon_shaped_recording(daemon_like: Path, tmp_path: Path) -> None:

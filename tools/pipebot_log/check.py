@@ -344,6 +344,12 @@ class _Checker:
         ):
             if fg not in names:
                 r.notes.append(f"no {fg} channel: Foxglove shows {what}")
+        topics = {ch.topic for ch in self.channels.values()}
+        if "mission/plan" in topics and "mission/scene" not in topics:
+            r.notes.append(
+                "no mission/scene channel: Foxglove shows no planned path or robot track "
+                "(the mission contract lists it; the runner does not publish it)"
+            )
         for cid, n in sorted(self.unknown_channel.items()):
             self.problem(f"{n} message(s) on channel id {cid}, which the file never defines")
         if not r.finished:
