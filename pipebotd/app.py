@@ -8,6 +8,7 @@ dry-run it first starts ``pipebot-hil`` as a child process and resolves every
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import hashlib
 import json
@@ -38,7 +39,8 @@ SERIAL_SECTIONS = ("herkulex", "microservo", "rolling_base", "total_station")
 
 
 class LoopLag(Message):
-    """Lateness of a 50 Hz tick on the event loop over the last second (ms)."""
+    """Lateness of a 50 Hz tick on the event loop (ms): p50 and max over the last second,
+    p99 over the last 10 s (a second holds only 50 ticks)."""
 
     p50_ms: float
     p99_ms: float
@@ -231,6 +233,7 @@ class Daemon:
         loop = asyncio.get_running_loop()
         period = 1.0 / hz
         window: list[float] = []
+        recent: collections.deque[float] = collections.deque(maxlen=int(hz * 10))
         next_t = loop.time() + period
         last_report = loop.time()
         while True:
@@ -238,6 +241,7 @@ class Daemon:
             now = loop.time()
             lag_ms = max(0.0, (now - next_t) * 1000.0)
             window.append(lag_ms)
+            recent.append(lag_ms)
             self.lag_samples_ms.append(lag_ms)
             if len(self.lag_samples_ms) > 200_000:
                 del self.lag_samples_ms[:100_000]
@@ -246,11 +250,12 @@ class Daemon:
                 next_t = now + period
             if now - last_report >= 1.0 and window:
                 window.sort()
+                ten = sorted(recent)
                 self.bus.publish(
                     "daemon/loop_lag",
                     LoopLag(
                         p50_ms=window[len(window) // 2],
-                        p99_ms=window[min(len(window) - 1, int(len(window) * 0.99))],
+                        p99_ms=ten[min(len(ten) - 1, int(len(ten) * 0.99))],
                         max_ms=window[-1],
                         samples=len(window),
                     ),

@@ -13,15 +13,19 @@ from pipebotd.foxglove import (
     CylinderPrimitive,
     FrameTransform,
     FrameTransforms,
+    LinePrimitive,
+    Point3,
     Pose,
     PoseInFrame,
     Quaternion,
     SceneEntity,
     SceneUpdate,
+    SpherePrimitive,
     Time,
     Vector3,
 )
 from pipebotd.hil.world import site_geometry
+from pipebotd.planning.plan import Plan
 
 FRAME_E = "E"
 
@@ -135,3 +139,50 @@ def body_frames(
             ),
         ]
     )
+
+
+_PLAN_COLOURS = {
+    "fly": Color(r=0.2, g=0.45, b=1.0, a=0.8),
+    "takeoff": Color(r=0.2, g=0.45, b=1.0, a=0.8),
+    "land": Color(r=0.2, g=0.45, b=1.0, a=0.8),
+    "roll": Color(r=1.0, g=0.55, b=0.1, a=0.9),
+}
+
+
+def mission_scene(
+    t_ns: int,
+    plan: Plan,
+    track_e: Sequence[Sequence[float]],
+    defects_e: Sequence[Sequence[float]] = (),
+) -> SceneUpdate:
+    """``mission/scene``: the planned path (blue flying, orange rolling), the robot's track
+    (green) and the defects marked so far (red spheres), all in {E}."""
+    ts = Time.from_ns(t_ns)
+    lines = [
+        LinePrimitive(
+            points=[Point3(x=p[0], y=p[1], z=p[2]) for p in seg.waypoints_e],
+            color=_PLAN_COLOURS[seg.kind.value],
+            thickness=0.03,
+        )
+        for seg in plan.segments
+        if seg.kind.value in _PLAN_COLOURS and len(seg.waypoints_e) >= 2
+    ]
+    entities = [SceneEntity(timestamp=ts, frame_id=FRAME_E, id="plan", lines=lines)]
+    if len(track_e) >= 2:
+        track = LinePrimitive(
+            points=[Point3(x=p[0], y=p[1], z=p[2]) for p in track_e],
+            color=Color(r=0.1, g=0.85, b=0.3, a=1.0),
+            thickness=0.02,
+        )
+        entities.append(SceneEntity(timestamp=ts, frame_id=FRAME_E, id="track", lines=[track]))
+    if defects_e:
+        spheres = [
+            SpherePrimitive(
+                pose=Pose(position=Vector3(x=p[0], y=p[1], z=p[2])),
+                size=Vector3(x=0.06, y=0.06, z=0.06),
+                color=Color(r=1.0, g=0.1, b=0.1, a=1.0),
+            )
+            for p in defects_e
+        ]
+        entities.append(SceneEntity(timestamp=ts, frame_id=FRAME_E, id="defects", spheres=spheres))
+    return SceneUpdate(entities=entities)

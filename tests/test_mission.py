@@ -132,7 +132,7 @@ async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: P
 
 
 async def test_offboard_rejected_holds_then_the_operator_aborts(tmp_path: Path) -> None:
-    sock = tmp_path / "op.sock"
+    sock = tmp_path / "rec" / "operator.sock"  # a dry-run puts it beside its recording
 
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
         # Before anything flies (the take-off is AUTO.TAKEOFF; the first fly needs offboard).

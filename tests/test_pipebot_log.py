@@ -88,8 +88,8 @@ def dry_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         text=True,
         timeout=60,
     )
-    # the mission is cut short before its first phase (bring-up alone takes longer): exit 1
-    assert proc.returncode == 1 and "stopped after --duration" in proc.stdout, proc.stderr[-2000:]
+    # cut short before its first phase (bring-up alone takes longer): a clean stop, exit 0
+    assert proc.returncode == 0 and "after --duration 2.5 s" in proc.stdout, proc.stderr[-2000:]
     (path,) = d.glob("*.mcap")
     return path
 

@@ -140,10 +140,10 @@ class HilServer:
                 elif key == "displace_e":
                     # A gust: the vehicle is carried by this vector (m) at once; the
                     # autopilot sees it in its next position sample.
-                    d = [float(v) for v in value]
-                    if len(d) != 3:
+                    shift = [float(v) for v in value]
+                    if len(shift) != 3:
                         raise ValueError("displace_e is [dx, dy, dz] in {E} (m)")
-                    self.world.vehicle.position_e = self.world.vehicle.position_e + d
+                    self.world.vehicle.position_e = self.world.vehicle.position_e + shift
                 else:
                     raise KeyError(f"unknown world switch {key!r} (prism_blocked, displace_e)")
             return {"ok": True}

@@ -69,8 +69,12 @@ async def mission_job(daemon: Daemon) -> int:
     except PlanError as exc:
         return _fail(daemon, f"the plan cannot be flown: {exc}")
     op = cfg.operator
+    socket_path = op.socket
+    if daemon.options.dry_run and daemon.options.record_dir is not None:
+        # Rehearsals side by side each get their own socket, next to their recording.
+        socket_path = daemon.options.record_dir / "operator.sock"
     server = OperatorServer(
-        op.socket,
+        socket_path,
         TaskManagerHandler(runner),
         daemon.bus.publish,
         group=op.group or None,
@@ -80,7 +84,8 @@ async def mission_job(daemon: Daemon) -> int:
         await server.start()
     except OperatorError as exc:
         return _fail(daemon, f"operator socket: {exc}")
-    daemon.status("running", f"operator socket {op.socket}")
+    daemon.status("running", f"operator socket {socket_path}")
+    console(f"operator: pipebotctl --socket {socket_path} status | pause | resume | abort | …")
     try:
         async with asyncio.TaskGroup() as tg:
             watchdog = tg.create_task(notifier.run_watchdog(), name="sd-watchdog")

@@ -7,12 +7,12 @@
 | ``mission/defect`` | :class:`DefectMarked` — a defect "marked on the map" (§II-B) |
 | ``mission/fault`` | :class:`Fault` — a failsafe that fired and the safe state it led to |
 | ``mission/summary`` | :class:`RunSummary` at the end of the run |
-| ``vehicle/state`` | :class:`VehicleSample` — the robot's pose in {E} at ~20 Hz |
-| ``vehicle/pose`` | ``foxglove.PoseInFrame`` of {B} in {E} (for Foxglove) |
-| ``tf`` | ``foxglove.FrameTransforms``: {E}→{P_i}, {E}→{B}, {B}→{0} |
+| ``vehicle/state`` | :class:`VehicleSample` — the robot's pose in {E} at 10 Hz |
+| ``vehicle/pose`` | ``foxglove.PoseInFrame`` of {B} in {E} (for Foxglove), 5 Hz |
+| ``tf`` | ``foxglove.FrameTransforms``: {E}→{P_i} once, {E}→{B}, {B}→{0} at 5 Hz |
 | ``site/scene`` | ``foxglove.SceneUpdate``: pipes and supports as cylinders |
 | ``mission/scene`` | ``foxglove.SceneUpdate``: the planned path and the robot's track |
-| ``base/state`` | :class:`BaseSample` — rolling-base pose in {P_i}, references (Fig. 14) |
+| ``base/state`` | :class:`BaseSample` — base pose in {P_i} and references (Fig. 14), 10 Hz |
 | ``arm/tcp`` | :class:`TcpSample` — TCP reference vs FK of measured joints in {0} (Fig. 31) |
 | ``daemon/loop_lag`` | ``pipebotd.app.LoopLag`` once a second |
 """
@@ -47,7 +47,10 @@ class DefectMarked(Message):
     pipe: int
     position_e: Vec3
     kind: str
+    """What the probe can say: "defect" (a reading above threshold); it cannot classify."""
     size_m: float
+    """Extent along the contour over which the reading stayed above threshold (m): the
+    defect's size widened by the probe's footprint."""
     reading: float
     """The inspection sensor's reading at the detection (arbitrary units, 0 = sound surface)."""
 
@@ -90,7 +93,8 @@ class TcpSample(Message):
     reference_0: Vec3
     measured_0: Vec3
     error_m: float
-    segment: Literal["positioning", "deploy", "contour", "retrieve", "benchmark"]
+    segment: Literal["positioning", "deploy", "contour", "retrieve", "benchmark", "rest"]
+    """"rest": the move to the rest pose at bring-up (no inspection)."""
     inspection_point: str | None = None
 
 

@@ -76,7 +76,7 @@ from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
 from pipebotd.operator.server import RequestRefused
 from pipebotd.operator.status import mission_status
 from pipebotd.planning.plan import Plan, SegmentKind
-from pipebotd.scene import body_frames, body_pose
+from pipebotd.scene import body_frames, body_pose, mission_scene
 
 log = get_logger("pipebotd.mission")
 
@@ -197,6 +197,7 @@ class MissionRunner:
         self._arm_fault_reported = False
         self._current_inspect: tm.Phase | None = None
         self._teleop_task: asyncio.Task[None] | None = None
+        self._track: list[Vec3] = []
 
     # ------------------------------------------------------------------ MissionControl
 
@@ -266,9 +267,16 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ the run
 
+    def _publish_scene(self) -> None:
+        defects = [d.position_e for d in self._defects]
+        self.bus.publish(
+            "mission/scene", mission_scene(time.time_ns(), self.plan, self._track, defects)
+        )
+
     async def run(self) -> MissionOutcome:
         """Devices up, plan recorded, mission started (or waiting), until it finishes."""
         self.bus.publish("mission/plan", self.plan)
+        self._publish_scene()
         async with asyncio.TaskGroup() as tg:
             device_tasks = [tg.create_task(c, name=n) for n, c in self.dev.runners()]
             monitor = tg.create_task(self._monitor(), name="mission-monitor")
@@ -305,9 +313,7 @@ class MissionRunner:
         frames = rest_frames(self.cfg.arm_control, reading.joints, self.opt.deploy_leg_s)
         if frames is not None:
             self._say("moving the arm to its rest pose")
-            await self._run_motion(
-                joint_trajectory(self.kin, self.cfg.arm_control, frames), "benchmark"
-            )
+            await self._run_motion(joint_trajectory(self.kin, self.cfg.arm_control, frames), "rest")
         self.submit(tm.VehicleReport(self.dev.autopilot.armed, self._airborne()))
         self._say(f"devices ready; plan: {len(self.phases)} phases, {self.plan.energy_j:.0f} J")
 
@@ -350,6 +356,7 @@ class MissionRunner:
             drops=self.bus.total_drops,
             duration_s=round(self._elapsed(), 3),
         )
+        self._publish_scene()
         self.bus.publish("mission/summary", summary)
         return MissionOutcome(success, reason, summary)
 
@@ -930,7 +937,11 @@ class MissionRunner:
         if airborne and self._odo.last_air_e is not None:
             self._odo.flown_m += math.dist(self._odo.last_air_e, est.position_e)
         self._odo.last_air_e = est.position_e if airborne else None
-        phase = self.state.current_phase
+        phase = self.state.current_phase if self._mission_t0 is not None else None
+        if n % 5 == 0 and (not self._track or math.dist(self._track[-1], est.position_e) > 0.05):
+            self._track.append(est.position_e)
+        if n % 20 == 0:
+            self._publish_scene()
         self.bus.publish(
             "vehicle/state",
             VehicleSample(
@@ -1058,7 +1069,11 @@ class MissionRunner:
                 kind=phase.kind.value,
                 state=state,
                 array=phase.array,
-                inspection_point=phase.inspection_point,
+                # The plan tags every segment with its sub-path's goal; only a roll to the
+                # point and its inspection are "at" it.
+                inspection_point=phase.inspection_point
+                if phase.kind in (SegmentKind.ROLL, SegmentKind.INSPECT)
+                else None,
                 detail=detail,
                 elapsed_s=round(now, 3),
             ),

@@ -49,8 +49,10 @@ BoolArray = npt.NDArray[np.bool_]
 MAX_DIRECTED_EDGES = 6_000_000
 """Keeps the graph within the Raspberry Pi's memory (about 100 MB of edge arrays)."""
 
-ROBOT_LANDED_HEIGHT_M = 0.25
-"""Default height of the robot's centre of mass above the surface it stands on."""
+ROBOT_LANDED_HEIGHT_M = 0.198
+"""Default height of the body's reference point above the surface it stands on: the base's
+0.174 m above the roller axes plus the Ø 48 mm rollers' radius (RobotGeometry), where the
+autopilot, the total station and the emulated airframe put it."""
 
 AIR, PIPE, GROUND = 0, 1, 2
 EDGE_FLY, EDGE_TRANSITION, EDGE_ROLL = 0, 1, 2
