@@ -156,12 +156,13 @@ class Track:
             return {}
         wall = s[-1][0] - s[0][0]
         mean_pct = 100.0 * (s[-1][1] - s[0][1]) / wall
+        # Each window ends at a sample and starts at the latest sample ≥ WINDOW_S before it.
         peaks = []
         j = 0
         for i in range(len(s)):
-            while s[i][0] - s[j][0] > WINDOW_S:
+            while j + 1 < i and s[i][0] - s[j + 1][0] >= WINDOW_S:
                 j += 1
-            if s[i][0] - s[j][0] >= WINDOW_S - SAMPLE_S / 2:
+            if s[i][0] - s[j][0] >= WINDOW_S:
                 peaks.append(100.0 * (s[i][1] - s[j][1]) / (s[i][0] - s[j][0]))
         return {
             "seconds": wall,
@@ -266,7 +267,7 @@ def main() -> int:
     print("running:", " ".join(cmd), flush=True)
     tracks = {n: Track(n) for n in ("daemon", "hil", "other")}
     stop = threading.Event()
-    t_start = time.monotonic()
+    t_start, wall_start_ns = time.monotonic(), time.time_ns()
     with open(work / "console.txt", "wb") as console:
         daemon = subprocess.Popen(cmd, cwd=ROOT, stdout=console, stderr=subprocess.STDOUT)
         sampler = threading.Thread(target=sample, args=(daemon, tracks, stop), daemon=True)
@@ -309,7 +310,10 @@ def main() -> int:
         f"{'ratio daemon / baseline':<26} p50 {r50:6.1f}  "
         f"p99 {lag_sum['p99'] / b99:6.1f}  max {lag_sum['max'] / bmax:6.1f} x"
     )
-    print(f"\nper-second daemon/loop_lag messages from the MCAP ({len(lag_msgs)} s):")
+    print(
+        f"\nper-second daemon/loop_lag messages from the MCAP ({len(lag_msgs)} s; "
+        "a second has 50 ticks, so its p99 is its max):"
+    )
     startup = [m for t, m in lag_msgs if first_phase_ns is not None and t < first_phase_ns]
     mission = [m for t, m in lag_msgs if first_phase_ns is None or t >= first_phase_ns]
     for label, msgs in (
@@ -319,7 +323,6 @@ def main() -> int:
     ):
         print(f"  {label} ({len(msgs)} s):")
         print("  " + dist("  per-second p50", [m["p50_ms"] for m in msgs]))
-        print("  " + dist("  per-second p99", [m["p99_ms"] for m in msgs]))
         print("  " + dist("  per-second max", [m["max_ms"] for m in msgs]))
     worst = sorted(lag_msgs, key=lambda x: -x[1]["max_ms"])[:5]
     if worst and lag_msgs:
@@ -334,9 +337,9 @@ def main() -> int:
 
     print("\n-- CPU (% of one core, utime+stime, all threads) and memory --")
     t_mission = None
-    if first_phase_ns is not None and lag_msgs:
+    if first_phase_ns is not None:
         # The recording's clock is wall time; map the first phase onto the samples' clock.
-        t_mission = t_start + (first_phase_ns - lag_msgs[0][0]) / 1e9
+        t_mission = t_start + (first_phase_ns - wall_start_ns) / 1e9
     reports: dict[str, dict[str, float]] = {}
     for name, tr in tracks.items():
         if not tr.samples:
@@ -354,7 +357,7 @@ def main() -> int:
     print("(the HIL child is the emulators, shown for context; it is not the daemon's cost)")
 
     d = reports["daemon whole run"]
-    print("\n-- targets (issue 8), daemon only, whole run --")
+    print("\n-- targets (issue 8), daemon only, whole run (nothing excluded) --")
     print(
         f"loop lag p99 ≤ {TARGET_P99_MS} ms:    {lag_sum['p99']:6.3f} ms  "
         + verdict(lag_sum["p99"], TARGET_P99_MS)
@@ -373,6 +376,16 @@ def main() -> int:
     print(
         "note: measured on this machine; a Raspberry Pi 3B+ core is several times slower, "
         "so CPU and lag need a headroom of several x here to hold on the robot."
+    )
+    (work / "bench.json").write_text(
+        json.dumps(
+            {
+                "loop_lag_ms": lag_sum,
+                "baseline_ms": {"p50": b50, "p99": b99, "max": bmax},
+                "processes": reports,
+                "samples": {n: tr.samples for n, tr in tracks.items()},
+            }
+        )
     )
     tmp.cleanup()
     return 0
