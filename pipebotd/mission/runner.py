@@ -712,7 +712,9 @@ class MissionRunner:
         reading = await self.arm.read()
         cfg = self.cfg.arm_control
         try:
-            motions = inspection_motions(
+            # Tens of ms of IK: off the loop, or the 50 Hz tasks stall for it.
+            motions = await asyncio.to_thread(
+                inspection_motions,
                 cfg,
                 self.kin,
                 reading.joints,
@@ -759,7 +761,7 @@ class MissionRunner:
             self._defect_found(array, d)
         self._say(f"inspect {phase.inspection_point}: retrieve ({len(found)} defect(s))")
         await self._run_motion(
-            motions.retrieve(self.kin, cfg, end),
+            await asyncio.to_thread(motions.retrieve, self.kin, cfg, end),
             "retrieve",
             inspection_point=phase.inspection_point,
         )
@@ -786,13 +788,14 @@ class MissionRunner:
         cfg = self.cfg.arm_control
         reading = await self.arm.read()
         if self._deployed is not None:
-            gen = self._deployed.retrieve(self.kin, cfg, reading.joints)
+            gen = await asyncio.to_thread(self._deployed.retrieve, self.kin, cfg, reading.joints)
             await self._run_motion(gen, "retrieve")
             self._deployed = None
             return
         frames = rest_frames(cfg, reading.joints, self.opt.deploy_leg_s)
         if frames is not None:
-            await self._run_motion(joint_trajectory(self.kin, cfg, frames), "retrieve")
+            gen = await asyncio.to_thread(joint_trajectory, self.kin, cfg, frames)
+            await self._run_motion(gen, "retrieve")
 
     def _mark(self, marked: tm.MarkedDefect) -> None:
         f = marked.found
