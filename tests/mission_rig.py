@@ -108,6 +108,12 @@ class MissionRun:
                 out.append(json.loads(message.data))
         return out
 
+    def complete(self) -> bool:
+        """The recording was closed properly and holds the run's summary and its end."""
+        summaries = self.messages("mission/summary")
+        stopped = [s for s in self.messages("daemon/status") if s["state"] == "stopped"]
+        return len(summaries) == 1 and len(stopped) == 1
+
     def fault_kinds(self) -> list[str]:
         return [f["kind"] for f in self.messages("mission/fault")]
 

@@ -93,6 +93,7 @@ async def test_link_loss_in_flight_ends_with_the_pilot(tmp_path: Path) -> None:
     # Airborne without a link for link_lost_timeout_s (4 s): the safety pilot owns it.
     assert faults[-1]["safe_state"] == "PILOT"
     assert "link lost" in run.mission["reason"]
+    assert run.complete()
 
 
 async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
@@ -111,6 +112,7 @@ async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
     setpoints = run.messages("autopilot/setpoint")
     took_over = run.messages("mission/fault")[0]
     assert took_over and setpoints  # offboard streamed before the take-over
+    assert run.complete()
 
 
 async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: Path) -> None:
@@ -129,6 +131,7 @@ async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: P
     # While stopped the base was commanded zero: no roll progress between fault and resume.
     assert run.result.exit_code == 0, run.mission["reason"]
     assert run.mission["success"]
+    assert run.complete()
 
 
 async def test_offboard_rejected_holds_then_the_operator_aborts(tmp_path: Path) -> None:
@@ -155,6 +158,7 @@ async def test_offboard_rejected_holds_then_the_operator_aborts(tmp_path: Path) 
     requests = [json.loads(r["line"])["request"] for r in run.messages("operator/request")]
     assert requests == ["status", "abort"]
     assert all(r["ok"] for r in run.messages("operator/reply"))
+    assert run.complete()
 
 
 async def test_arm_collision_retracts_and_skips_the_inspection(tmp_path: Path) -> None:
@@ -173,6 +177,24 @@ async def test_arm_collision_retracts_and_skips_the_inspection(tmp_path: Path) -
     assert run.messages("mission/defect") == []
     retrieve = [t for t in run.messages("arm/tcp") if t["segment"] == "retrieve"]
     assert retrieve  # the arm came back out of the pipes before the take-off
+    assert run.complete()
+
+
+async def test_servo_fault_retracts_and_skips_the_inspection(tmp_path: Path) -> None:
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        with daemon.bus.subscribe("arm/tcp", maxsize=100) as tcp:
+            await wait_topic(tcp, "arm/tcp", lambda t: t.segment == "contour" and t.t_s > 0.5)
+        await control.request({"cmd": "fault", "device": "microservo", "set": {"silent": True}})
+        await wait_topic(feed, "mission/fault", lambda f: f.kind == "servo_fault")
+        await control.request({"cmd": "fault", "device": "microservo", "set": {"silent": False}})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+    fault = run.messages("mission/fault")[0]
+    assert fault["kind"] == "servo_fault" and "microservo" in fault["detail"]
+    assert run.result.exit_code == 0, run.mission["reason"]  # retracted, then continued
+    assert "skipped" in run.mission["reason"]
+    assert run.complete()
 
 
 async def test_low_battery_on_the_array_returns_home(tmp_path: Path) -> None:
@@ -188,6 +210,7 @@ async def test_low_battery_on_the_array_returns_home(tmp_path: Path) -> None:
     assert run.result.exit_code == 1
     assert state["contact"] == "ground"
     assert math.dist(state["position_e"][:2], (1.0, 1.0)) < 0.3  # home
+    assert run.complete()
 
 
 async def test_geofence_breach_lands_where_it_is(tmp_path: Path) -> None:
@@ -203,3 +226,4 @@ async def test_geofence_breach_lands_where_it_is(tmp_path: Path) -> None:
     assert run.messages("mission/fault")[0]["safe_state"] == "ABORTING"
     assert run.result.exit_code == 1
     assert state["contact"] == "ground"
+    assert run.complete()

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Mapping
+from collections.abc import Coroutine, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 from drivers.common.errors import DriverError
 from drivers.herkulex.client import HerkulexBus
@@ -33,6 +34,8 @@ from pipebotd.control.trajectory import (
     max_speeds_from_config,
     timing_from_config,
 )
+
+T = TypeVar("T")
 
 HERKULEX_JOINTS = ("shoulder_pitch", "shoulder_yaw", "elbow")
 MICRO_JOINTS = ("wrist_roll", "wrist_pitch", "linear_guide")
@@ -73,17 +76,33 @@ class ArmIo:
                 await self.micro.clear_faults(self.micro.joint_addr(n))
         await self.torque_on()
 
-    async def read(self) -> ArmReading:
-        """All six joints (both chains in parallel), with one HerkuleX status per call."""
+    async def _timed(self, coro: Coroutine[Any, Any, T], chain: str) -> T:
+        """One chain's request with its own deadline; every failure an ArmError naming it."""
         try:
             async with asyncio.timeout(self.io_timeout_s):
-                hx, ms, status = await asyncio.gather(
-                    self.herkulex.read_joint_positions(HERKULEX_JOINTS),
-                    self.micro.read_joint_states(MICRO_JOINTS),
-                    self._next_status(),
-                )
+                return await coro
         except TimeoutError as exc:
-            raise ArmError(f"arm joints not read within {self.io_timeout_s} s") from exc
+            raise ArmError(f"{chain} chain: no answer within {self.io_timeout_s} s") from exc
+        except DriverError as exc:
+            raise ArmError(f"{chain} chain: {exc}") from exc
+
+    @staticmethod
+    def _first_error(results: Sequence[object]) -> None:
+        for r in results:
+            if isinstance(r, BaseException):
+                raise r
+
+    async def read(self) -> ArmReading:
+        """All six joints (both chains in parallel), with one HerkuleX status per call."""
+        results = await asyncio.gather(
+            self._timed(self.herkulex.read_joint_positions(HERKULEX_JOINTS), "herkulex"),
+            self._timed(self.micro.read_joint_states(MICRO_JOINTS), "microservo"),
+            self._timed(self._next_status(), "herkulex"),
+            return_exceptions=True,
+        )
+        self._first_error(results)
+        hx, ms, status = results
+        assert isinstance(hx, dict) and isinstance(ms, dict)
         values: dict[str, float] = dict(hx)
         overloads: dict[str, bool] = {}
         faults: dict[str, str] = {}
@@ -92,7 +111,7 @@ class ArmIo:
             overloads[name] = st.overloaded
             if st.overloaded:
                 faults[name] = f"micro-servo status 0x{st.status:04x}"
-        if status is not None:
+        if isinstance(status, tuple):
             name, overloaded, text = status
             overloads[name] = overloaded
             if text:
@@ -109,21 +128,24 @@ class ArmIo:
 
     async def send(self, goals: ArmJoints, playtime_s: float) -> None:
         g = goals.as_dict()
-        try:
-            async with asyncio.timeout(self.io_timeout_s):
-                await asyncio.gather(
-                    self.herkulex.move_joints({n: g[n] for n in HERKULEX_JOINTS}, playtime_s),
-                    self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s),
-                )
-        except TimeoutError as exc:
-            raise ArmError(f"arm goals not sent within {self.io_timeout_s} s") from exc
+        results = await asyncio.gather(
+            self._timed(
+                self.herkulex.move_joints({n: g[n] for n in HERKULEX_JOINTS}, playtime_s),
+                "herkulex",
+            ),
+            self._timed(
+                self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s), "microservo"
+            ),
+            return_exceptions=True,
+        )
+        self._first_error(results)
 
     async def stop(self) -> None:
         """Hold where the joints are (best effort: used on the way to a safe state)."""
         try:
             reading = await self.read()
             await self.send(reading.joints, 0.0448)
-        except (DriverError, OSError):
+        except (DriverError, OSError):  # ArmError is a DriverError: best effort
             pass
 
 
