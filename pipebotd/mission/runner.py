@@ -198,6 +198,8 @@ class MissionRunner:
         self._current_inspect: tm.Phase | None = None
         self._teleop_task: asyncio.Task[None] | None = None
         self._track: list[Vec3] = []
+        self._last_reading = 0.0
+        """The probe's peak reading of the defect being submitted (MarkDefect follows at once)."""
 
     # ------------------------------------------------------------------ MissionControl
 
@@ -327,6 +329,12 @@ class MissionRunner:
             self._timer.cancel()
         with contextlib.suppress(DriverError, TimeoutError):
             await asyncio.wait_for(self.dev.base.command(0.0, 0.0), 0.5)
+        ap = self.dev.autopilot
+        if ap.offboard_engaged and ap.link_ok and not self._hands_off:
+            # Stopped mid-flight (SIGTERM, a crash): leave PX4 holding, not on a stale setpoint.
+            log.warning("stopping while flying offboard: PX4 hold")
+            with contextlib.suppress(DriverError, TimeoutError):
+                await asyncio.wait_for(ap.hold(), 3.0)
 
     def _result(self) -> MissionOutcome:
         fin = self._outcome
@@ -827,7 +835,7 @@ class MissionRunner:
             position_e=f.position_e,
             kind=f.kind,
             size_m=f.size_m or 0.0,
-            reading=getattr(self, "_last_reading", 0.0),
+            reading=self._last_reading,
         )
         self._defects.append(msg)
         self.bus.publish("mission/defect", msg)
@@ -1110,7 +1118,7 @@ class MissionRunner:
         """Time left: the expected durations of the phases still to run."""
         s = self.state
         remaining = [p for p in s.program[s.cursor :] if isinstance(p, tm.Phase)]
-        total = sum(self.expected_phase_s(p) for p in remaining) + 3.0 * sum(
+        total = sum(self.expected_phase_s(p) for p in remaining) + 1.0 * sum(
             1 for p in s.program[s.cursor :] if isinstance(p, tm.Command)
         )
         if self._timings and self._timings[-1].ended_s is None:
