@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
+import os
 from collections.abc import Callable
 
 import serial
@@ -57,6 +59,8 @@ class SerialLink:
         self.open_timeout_s = open_timeout_s
         self._transport: asyncio.Transport | None = None
         self._protocol: _Protocol | None = None
+        self._fd: int | None = None
+        """The port's non-blocking file descriptor, for :meth:`write`'s direct path."""
         self._connected = asyncio.Event()
         self.reconnects = 0
         self.bytes_out = 0
@@ -82,13 +86,30 @@ class SerialLink:
             raise NotConnected(f"{self.name}: cannot open {self.url}: {exc}") from exc
         self._transport = transport
         self._protocol = protocol
+        self._fd = _nonblocking_fd(transport)
         self._connected.set()
         self._on_state(True)
 
     def write(self, data: bytes) -> None:
-        if not self.connected or self._transport is None:
+        """Send ``data`` now if the port takes it, else queue the rest on the transport.
+
+        serial_asyncio always defers a write to the loop's next turn (a writer added to
+        and removed from epoll and one more loop iteration per frame, a good part of the
+        daemon's CPU at a few hundred frames a second). With nothing queued, a local
+        port's bytes go straight to its non-blocking descriptor here; what it does not
+        take (a full output buffer, or an error, which the transport's own write then
+        reports as a lost port) goes to the transport as before, so the order on the
+        wire and the error handling are unchanged.
+        """
+        transport = self._transport
+        if not self.connected or transport is None:
             raise NotConnected(f"{self.name}: port {self.url} is not open")
-        self._transport.write(data)
+        sent = 0
+        if self._fd is not None and transport.get_write_buffer_size() == 0:
+            with contextlib.suppress(OSError):
+                sent = os.write(self._fd, data)
+        if sent < len(data):
+            transport.write(data[sent:] if sent else data)
         self.bytes_out += len(data)
 
     async def wait_connected(self, timeout_s: float) -> None:
@@ -137,6 +158,7 @@ class SerialLink:
                 transport.abort()
         self._transport = None
         self._protocol = None
+        self._fd = None
         self._connected.clear()
         self._on_state(False)
 
@@ -146,3 +168,22 @@ class SerialLink:
                 self._transport.close()
             await asyncio.sleep(0)
             self._drop()
+
+
+def _nonblocking_fd(transport: asyncio.BaseTransport) -> int | None:
+    """The descriptor of a local (posix) port opened non-blocking, else ``None``.
+
+    Network URLs (``socket://``, ``rfc2217://``) and ports opened blocking keep every write
+    on serial_asyncio's deferred path.
+    """
+    port = transport.get_extra_info("serial")
+    if not isinstance(port, serial.Serial):  # serial.Serial is the posix class here
+        return None
+    fd = getattr(port, "fd", None)
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        flags = fcntl.fcntl(fd, fcntl.F_GETFL)
+    except OSError:
+        return None
+    return fd if flags & os.O_NONBLOCK else None
