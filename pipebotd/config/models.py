@@ -184,17 +184,27 @@ _DEFAULT_JOINT_LIMITS_DEG: dict[str, tuple[float, float]] = {
 class ArmControl(Section):
     """Arm kinematics and control (§III-C, Fig. 16); conventions in control/arm.py.
 
-    Lengths: a 500 mm arm as in Table 4, split 200 mm upper arm + 300 mm forearm. The
-    forearm must exceed the contour's lateral reach from the gap centre (S/2 + 2A =
-    0.25 m, Eq. 13/15) because the elbow stays in the gap's plane; 0.3 m leaves margin.
+    Lengths: a 500 mm arm as in Table 4, split 290 mm upper arm + 210 mm forearm. The
+    upper arm pitches in the gap's plane, so the elbow can only leave the gap below the
+    pipes: with the shoulder 0.148 m above the pipe axes the upper arm must reach past
+    their bottoms (0.248 m below the shoulder) far enough for the forearm to run from the
+    elbow to the pipe's bottom without cutting through it (along the contour the elbow
+    stays 39–42 mm below the bottoms). The forearm must then reach the contour's lateral extent from the gap's
+    centre, S/2 + A + (A + standoff)·sin(arc − 90°) ≈ 0.17 m, and
+    Table 4's circle (A = 0.2 m across Y0) needs more than 0.2 m: 0.21 m. A 0.2
+    + 0.3 m split puts the elbow beside the pipes and the forearm through them (−80 mm).
+    Links are capsules of ``link_radius_m``; tools/bench/arm_accuracy.py reports their
+    clearance from the pipes through deploy, contour and retrieve.
     Limits: the DRS-0101 turns 333° (1024 × 0.325°) and the micro-servos about as
     much; the ranges below fit inside that with the zero (arm hanging) near the
     middle. Shoulder pitch needs 190° to hold the arm raised above the array.
     The guide (igus NS-01-17-600) gives ±0.28 m of carriage travel.
     """
 
-    upper_arm_m: Positive = 0.2
-    forearm_m: Positive = 0.3
+    upper_arm_m: Positive = 0.29
+    forearm_m: Positive = 0.21
+    link_radius_m: NonNegative = 0.015
+    """Radius of the upper arm's and forearm's envelope (servo brackets, cabling)."""
     tool_length_m: NonNegative = 0.0
     """Tool beyond the wrist centre (full pose, Eq. 11, only); 0 = TCP at the wrist."""
     shoulder_offset_0_m: _Vec3 = [0.0, 0.0, -0.05]
@@ -227,13 +237,22 @@ class ArmControl(Section):
     """Consecutive samples above the threshold that trip the detector."""
     contour_x0_m: float = 0.15
     """x0 of Eq. 13–15 in {0}: the contour plane, ahead of the shoulder."""
-    contour_z0_m: float = -0.2
-    """z0 of Eq. 13–15 in {0}: the pipes' axis height (shoulder 0.15 m above it)."""
+    contour_z0_m: float = -0.198
+    """z0 of Eq. 13–15 in {0}: the pipes' axis height (shoulder 0.148 m above it)."""
     contour_s_pipe_m: Positive = 0.1
     contour_amplitude_m: Positive = 0.1
     contour_t_a_s: Positive = 3.0
     contour_t_b_s: Positive = 5.0
     contour_t_c_s: Positive = 8.0
+    contour_standoff_m: NonNegative = 0.018
+    """The contour runs this far outside the pipe surface: the TCP is the wrist centre, inside
+    the forearm's envelope (``link_radius_m``), and the probe reads within 0.02 m of the
+    surface (hil/inspection.py); 18 mm leaves 3 mm for the link and 2 mm for the probe."""
+    contour_arc_deg: Annotated[float, Field(gt=0, le=180)] = 100.0
+    """How much of each pipe's lower half the arcs of Eq. 13/15 sweep from the gap side:
+    100° covers the gap side (180°), the bottom (270°) and 10° beyond it. The paper's 180°
+    would end on the pipes' far sides at axis height, which a forearm coming from the gap
+    (the elbow stays in its plane) can only reach through the pipe."""
     rest_pose_deg: dict[str, float] = {"shoulder_pitch": 90.0, "elbow": 150.0}
     """Folded above the base for flight and rolling; unnamed joints 0."""
     lifted_pose_deg: dict[str, float] = {"shoulder_pitch": 120.0}

@@ -5,6 +5,19 @@ The curve lies in the plane x = x0 across the pipes. In the gap's own coordinate
 under the first pipe's lower half (Eq. 13), across the gap at axis height (Eq. 14),
 and under the second pipe's lower half (Eq. 15). ``gap_y0`` shifts y into {0}: once
 the guide is at Eq. 10's d0 the gap's centre line sits at the shoulder's Y0.
+
+Two parameters beyond the paper's, both neutral at their defaults here (0 and 180°):
+
+- ``standoff_m`` runs the curve that far outside the surface: arcs of radius
+  A + standoff about the same axes, the gap crossed S − 2·standoff wide. The TCP is the
+  wrist centre at the end of a forearm of some thickness, so it cannot lie on the
+  surface itself; the probe reads within its contact tolerance (hil/inspection.py).
+- ``arc_deg`` is how much of each lower half the arcs sweep, from the gap side (180° at
+  the axis height) round past the bottom. The elbow stays in the gap's plane (the upper
+  arm pitches in X0Z0), so a forearm reaching from the gap to the far side of a pipe
+  (Eq. 13 at t = 0, Eq. 15 at T_C) would cut through it: only a little past the bottom
+  (270°) can be reached clear of the pipe (ArmControl.contour_arc_deg).
+  The timing is unchanged: each arc takes its T_A or T_C − T_B for the shorter sweep.
 """
 
 from __future__ import annotations
@@ -34,10 +47,28 @@ class PipeContour:
     t_c_s: float = 8.0
     gap_y0: float = 0.0
     """Y0 of the gap's centre line."""
+    standoff_m: float = 0.0
+    """Distance of the curve outside the pipes' surface (0: on it, as Eq. 13–15)."""
+    arc_deg: float = 180.0
+    """Sweep of each arc from the gap side (180: the whole lower half, as Eq. 13–15)."""
 
     def __post_init__(self) -> None:
         if not 0.0 < self.t_a_s < self.t_b_s < self.t_c_s:
             raise ValueError("contour times must satisfy 0 < T_A < T_B < T_C")
+        if not 0.0 < self.arc_deg <= 180.0:
+            raise ValueError(f"arc_deg {self.arc_deg} must lie in (0, 180]")
+        if not 0.0 <= 2.0 * self.standoff_m < self.s_pipe_m:
+            raise ValueError(f"standoff {self.standoff_m} m must leave the gap open")
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of the arcs: A + standoff."""
+        return self.amplitude_m + self.standoff_m
+
+    @property
+    def half_gap_m(self) -> float:
+        """Half the gap crossing of Eq. 14: S/2 − standoff."""
+        return self.s_pipe_m / 2.0 - self.standoff_m
 
     @classmethod
     def from_config(cls, cfg: ArmControl, gap_y0: float = 0.0) -> PipeContour:
@@ -50,6 +81,8 @@ class PipeContour:
             t_b_s=cfg.contour_t_b_s,
             t_c_s=cfg.contour_t_c_s,
             gap_y0=gap_y0,
+            standoff_m=cfg.contour_standoff_m,
+            arc_deg=cfg.contour_arc_deg,
         )
 
     @property
@@ -59,18 +92,20 @@ class PipeContour:
     def position(self, t_s: float) -> Vec:
         """⁰r_ref(t); t is held to [0, T_C] (the curve's ends)."""
         t = min(max(t_s, 0.0), self.t_c_s)
-        s, a = self.s_pipe_m, self.amplitude_m
+        c = self.s_pipe_m / 2.0 + self.amplitude_m  # the axes at ±c from the gap's centre
+        r, h = self.radius_m, self.half_gap_m
+        arc = math.radians(self.arc_deg)
         if t < self.t_a_s:  # Eq. 13
-            phase = math.pi * t / self.t_a_s
-            y = s / 2.0 + a + a * math.cos(phase)
-            z = self.z0 - a * math.sin(phase)
+            phase = math.pi - arc + arc * t / self.t_a_s
+            y = c + r * math.cos(phase)
+            z = self.z0 - r * math.sin(phase)
         elif t < self.t_b_s:  # Eq. 14
-            y = s / 2.0 - s * (t - self.t_a_s) / (self.t_b_s - self.t_a_s)
+            y = h - 2.0 * h * (t - self.t_a_s) / (self.t_b_s - self.t_a_s)
             z = self.z0
         else:  # Eq. 15
-            phase = math.pi * (t - self.t_b_s) / (self.t_c_s - self.t_b_s)
-            y = -s / 2.0 - a + a * math.cos(phase)
-            z = self.z0 - a * math.sin(phase)
+            phase = arc * (t - self.t_b_s) / (self.t_c_s - self.t_b_s)
+            y = -c + r * math.cos(phase)
+            z = self.z0 - r * math.sin(phase)
         return np.array([self.x0, self.gap_y0 + y, z])
 
     def surface_normal_inward(self, t_s: float) -> Vec:
