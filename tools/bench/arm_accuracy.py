@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from pipebotd.config.models import ArmControl
 from pipebotd.control.arm import ArmGeometry, ArmKinematics
 from pipebotd.control.contour import CircleTrajectory, PipeContour
-from pipebotd.control.deploy import pipe_clearance_m
+from pipebotd.control.clearance import SEGMENTS, inspection_clearances
 from pipebotd.control.servo_model import ArmServos
 from pipebotd.control.sim import run_tracking
 from pipebotd.control.trajectory import (
@@ -192,7 +192,8 @@ def main() -> int:
     print("  (mm; q̈ joint acceleration rad/s², ẍ TCP acceleration m/s²)")
     print()
     print(
-        f"Contour (Eq. 13–15): S {contour.s_pipe_m} m, A {contour.amplitude_m} m, "
+        f"Contour (Eq. 13–15): S {contour.s_pipe_m} m, A {contour.amplitude_m} m, standoff "
+        f"{1000 * contour.standoff_m:.0f} mm, arcs {contour.arc_deg:g}°, "
         f"T_A/T_B/T_C {contour.t_a_s:g}/{contour.t_b_s:g}/{contour.t_c_s:g} s, d0 {d0} m"
     )
     print(
@@ -232,23 +233,44 @@ def main() -> int:
         "  AT vs the servo lag τ (midpoint rule): "
         + ", ".join(f"τ {1000 * tau:.0f} ms → {r.max_time_mm:.1f} mm" for tau, r in sweep.items())
     )
-    gy = float(kin.shoulder_0(d0)[1])
-    half_pitch = contour.s_pipe_m / 2 + contour.amplitude_m
-    pipes = [
-        (gy + half_pitch, contour.z0, contour.amplitude_m),
-        (gy - half_pitch, contour.z0, contour.amplitude_m),
-    ]
-    q = kin.ik_joints(contour.position(0.0), d0)
-    clear = []
-    for t_s, p in contour.samples(0.02):
-        q = kin.ik_joints(p, d0, q)
-        clear.append((pipe_clearance_m(kin, q, pipes), t_s))
-    worst, when = min(clear)
-    cut = sum(1 for c, _ in clear if c < -1e-6) / len(clear)
+    print()
     print(
-        f"link–pipe clearance along the contour (TCP = wrist centre on the surface): "
-        f"min {1000 * worst:.0f} mm at t = {when:.2f} s; forearm inside a pipe for "
-        f"{100 * cut:.0f}% of the samples"
+        f"Link–pipe clearance (capsules r = {1000 * cfg.link_radius_m:.0f} mm about shoulder→elbow "
+        "and elbow→wrist; Ø 0.2 m pipes, gap 0.1 m; deploy from rest at d0 0 to the gap at "
+        f"d0 {d0} m)"
+    )
+    legacy = ArmControl(
+        upper_arm_m=0.2,
+        forearm_m=0.3,
+        contour_z0_m=-0.2,
+        contour_standoff_m=0.0,
+        contour_arc_deg=180.0,
+    )
+    for label, c in (("before (0.2 + 0.3 m, full Eq. 13–15)", legacy), ("config", cfg)):
+        res = inspection_clearances(c, d0=d0)
+        print(
+            f"  {label:>36}: "
+            + ", ".join(
+                f"{seg} {1000 * res[seg].clearance_m:+.1f} mm ({res[seg].link}, "
+                f"t {res[seg].t_s:.2f} s)"
+                for seg in SEGMENTS
+            )
+        )
+    gy = float(kin.shoulder_0(d0)[1])
+    centre = contour.s_pipe_m / 2 + contour.amplitude_m
+    on_arcs = [
+        min(abs(math.hypot(p[1] - gy - side * centre, p[2] - contour.z0)) for side in (1, -1))
+        - contour.amplitude_m
+        for t_s, p in contour.samples(0.02)
+        if t_s <= contour.t_a_s or t_s >= contour.t_b_s
+    ]
+    arc = math.radians(contour.arc_deg)
+    t_bottom_a = contour.t_a_s * (arc - math.pi / 2) / arc
+    t_bottom_c = contour.t_b_s + (contour.t_c_s - contour.t_b_s) * (math.pi / 2) / arc
+    print(
+        f"  TCP from the surface on the arcs: {1000 * min(on_arcs):.1f}–{1000 * max(on_arcs):.1f}"
+        f" mm (probe contact within 20 mm); each arc sweeps {contour.arc_deg:g}° from the gap "
+        f"side (180°) past the bottom (270° at t {t_bottom_a:.2f} s and {t_bottom_c:.2f} s)"
     )
     print(f"wall time {wall:.1f} s")
     if not math.isfinite(mid.max_time_mm):
