@@ -68,6 +68,8 @@ class JointLike(Protocol):
     velocity: float
     blocked: bool
     blocked_at: float | None
+    desired: float | None
+    """Where the servo drives the joint now (its profile's setpoint); for contact models."""
 
 
 class JointStore(Protocol):
@@ -82,6 +84,7 @@ class _FreeJoint:
     velocity: float = 0.0
     blocked: bool = False
     blocked_at: float | None = None
+    desired: float | None = None
 
 
 _LATCHED_DETAIL = (
@@ -314,6 +317,7 @@ class ServoSim:
         self._update_registers()
         joint.position = self.model.counts_to_rad(self.position)
         joint.velocity = self.velocity * self.model.rad_per_count()
+        joint.desired = self.model.counts_to_rad(self.desired)
 
     def _overload(self, dt_s: float) -> None:
         if self.torque == TorqueMode.ON and abs(self.pwm) >= self.u16(Ram.OVERLOAD_PWM_THRESHOLD):

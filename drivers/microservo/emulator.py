@@ -91,6 +91,7 @@ class _FreeJoint:
     velocity: float = 0.0
     blocked: bool = False
     blocked_at: float | None = None
+    desired: float | None = None
 
 
 @dataclass
@@ -233,6 +234,7 @@ class MicroServoSim:
         self.velocity = (self.position - before) / dt_s if dt_s > 0 else 0.0
         joint.position = self.position
         joint.velocity = self.velocity
+        joint.desired = self.desired
 
     def state_reply(self, seq: int) -> StateReply:
         return StateReply(

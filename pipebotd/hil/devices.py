@@ -18,6 +18,7 @@ from drivers.leica.emulator import StationModel, TotalStationEmulator
 from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim, ProbeSim
 from drivers.rolling_base.emulator import RollingBaseEmulator
 from pipebotd.config.models import HerkulexBus, MicroServoBus, RobotGeometry
+from pipebotd.hil.arm_contact import ArmContact
 from pipebotd.hil.inspection import probe_sense
 from pipebotd.hil.multirotor import Hexarotor, HexarotorParams
 from pipebotd.hil.world import World
@@ -100,7 +101,8 @@ def _arm_buses(world: World, rng: random.Random) -> list[Device]:
     """The arm's two chains, IDs as in the config defaults; servos are world participants.
 
     The micro-servo chain also carries the inspection probe's board, which reads the
-    world's defects at the TCP (``pipebotd.hil.inspection.probe_sense``)."""
+    world's defects at the TCP (``pipebotd.hil.inspection.probe_sense``). The links'
+    contact with the pipes (``pipebotd.hil.arm_contact``) steps after the servos."""
     herkulex_ids: dict[str, int] = HerkulexBus.model_fields["ids"].default
     micro_ids: dict[str, int] = MicroServoBus.model_fields["ids"].default
     probe_id: int = MicroServoBus.model_fields["probe_id"].default
@@ -122,4 +124,5 @@ def _arm_buses(world: World, rng: random.Random) -> list[Device]:
     )
     world.add(herkulex)
     world.add(micro)
+    world.add(ArmContact())  # after the servos: holds a joint that drives a link into a pipe
     return [PtyDevice("herkulex", herkulex), PtyDevice("microservo", micro)]

@@ -123,8 +123,11 @@ class JointState:
     position: float = 0.0
     velocity: float = 0.0
     blocked: bool = False
-    """A fault switch: the joint is held by an obstacle (a collision with a pipe)."""
+    """The joint is held by an obstacle: the ``block_joint`` fault switch, or a link pressed
+    against a pipe (pipebotd/hil/arm_contact.py)."""
     blocked_at: float | None = None
+    desired: float | None = None
+    """Where the servo drives the joint now (its setpoint), written by the servo emulators."""
 
 
 class Participant(Protocol):
