@@ -71,11 +71,12 @@ def test_joint_conventions() -> None:
         KIN.fk(0.1, math.pi / 2, 0.0, 0.0), s + np.array([0.5, 0.0, 0.0]), atol=1e-12
     )
     # Elbow 90°: forearm forward; then yaw 90° turns it to +Y0.
+    l1, l2 = CFG.upper_arm_m, CFG.forearm_m
     np.testing.assert_allclose(
-        KIN.fk(0.1, 0.0, 0.0, math.pi / 2), s + np.array([0.3, 0.0, -0.2]), atol=1e-12
+        KIN.fk(0.1, 0.0, 0.0, math.pi / 2), s + np.array([l2, 0.0, -l1]), atol=1e-12
     )
     np.testing.assert_allclose(
-        KIN.fk(0.1, 0.0, math.pi / 2, math.pi / 2), s + np.array([0.0, 0.3, -0.2]), atol=1e-12
+        KIN.fk(0.1, 0.0, math.pi / 2, math.pi / 2), s + np.array([0.0, l2, -l1]), atol=1e-12
     )
     # The guide moves the shoulder along Y0.
     np.testing.assert_allclose(KIN.shoulder_0(0.2) - KIN.shoulder_0(0.0), [0.0, 0.2, 0.0])
@@ -117,8 +118,9 @@ def test_ik_either_solves_or_raises_a_typed_error(
         # offset beyond L2·sin q3 (the elbow stays in the shoulder's pitch plane).
         rel = np.asarray(target) - KIN.shoulder_0(d0)
         r2 = float(rel @ rel)
-        c3 = (r2 - 0.2**2 - 0.3**2) / (2 * 0.2 * 0.3)
-        assert abs(c3) > 1.0 or abs(rel[1]) > 0.3 * math.sqrt(1.0 - c3 * c3) - 1e-9
+        l1, l2 = CFG.upper_arm_m, CFG.forearm_m
+        c3 = (r2 - l1**2 - l2**2) / (2 * l1 * l2)
+        assert abs(c3) > 1.0 or abs(rel[1]) > l2 * math.sqrt(1.0 - c3 * c3) - 1e-9
         return
     except JointLimitError:
         return
@@ -364,7 +366,10 @@ def test_the_arm_goes_down_through_the_gap_clear_of_both_pipes() -> None:
     worst = min(
         pipe_clearance_m(KIN, path.at(path.duration_s * i / 400), pipes) for i in range(401)
     )
-    assert worst == pytest.approx(0.05, abs=1e-9)  # S/2 each side of the links' axis
+    # S/2 each side of the links' axis in the gap; at rest (d0 0, over a pipe) the upper
+    # arm lies level with the shoulder, 48 mm over the pipe tops.
+    shoulder_over_tops = CFG.shoulder_offset_0_m[2] - (CFG.contour_z0_m + 0.1)
+    assert worst == pytest.approx(min(0.05, shoulder_over_tops), abs=1e-9)
     # Had the guide not moved to the gap, rotating down would cut into the pipe.
     wrong = ArmJoints(linear_guide=0.0)
     assert pipe_clearance_m(KIN, wrong, pipes) < 0

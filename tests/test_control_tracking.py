@@ -253,7 +253,21 @@ def test_detector_trips_when_a_joint_is_blocked(joint: str) -> None:
     run = run_tracking(KIN, rest, servos, det)
     assert run.trip is not None and det.tripped
     assert run.trip.epsilon_tcp_m > CFG.collision_threshold_m or run.trip.reason == "overload"
-    assert run.trip.t_s < 3.0  # well before the contour would have ended
+    # Promptly: within 0.3 s of when holding that joint where it stopped (and the others
+    # on plan) takes the TCP further than the threshold from its reference.
+    held = gen.goals[49].goals.as_dict()[joint]
+    t_expected = next(
+        g.t_s
+        for g in gen.goals[50:]
+        if float(
+            np.linalg.norm(
+                KIN.fk_joints(ArmJoints.from_mapping({**g.goals.as_dict(), joint: held}))
+                - g.r_ref_0
+            )
+        )
+        > CFG.collision_threshold_m
+    )
+    assert run.trip.t_s < t_expected + 0.3, t_expected
     # The arm holds where it stopped: every servo's goal is its measured position.
     for s in servos.servos.values():
         assert s.goal == pytest.approx(s.position, abs=1e-12)
