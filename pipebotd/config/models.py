@@ -189,10 +189,10 @@ class ArmControl(Section):
     pipes: with the shoulder 0.148 m above the pipe axes the upper arm must reach past
     their bottoms (0.248 m below the shoulder) far enough for the forearm to run from the
     elbow to the pipe's bottom without cutting through it (along the contour the elbow
-    stays 39–42 mm below the bottoms). The forearm must then reach the contour's lateral extent from the gap's
-    centre, S/2 + A + (A + standoff)·sin(arc − 90°) ≈ 0.17 m, and
-    Table 4's circle (A = 0.2 m across Y0) needs more than 0.2 m: 0.21 m. A 0.2
-    + 0.3 m split puts the elbow beside the pipes and the forearm through them (−80 mm).
+    stays 39–42 mm below the bottoms). The forearm must then reach the contour's lateral
+    extent from the gap's centre, S/2 + A + (A + standoff)·sin(arc − 90°) ≈ 0.17 m, and
+    Table 4's circle (A = 0.2 m across Y0) needs more than 0.2 m: 0.21 m. A 0.2 + 0.3 m
+    split puts the elbow beside the pipes and the forearm through them (−80 mm).
     Links are capsules of ``link_radius_m``; tools/bench/arm_accuracy.py reports their
     clearance from the pipes through deploy, contour and retrieve.
     Limits: the DRS-0101 turns 333° (1024 × 0.325°) and the micro-servos about as

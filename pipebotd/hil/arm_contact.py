@@ -28,6 +28,9 @@ from pipebotd.control.arm import GUIDE, ArmGeometry, ArmJoints, ArmKinematics
 from pipebotd.control.clearance import Pipe, link_clearances
 from pipebotd.frames import point_0_to_e
 from pipebotd.hil.world import Vec, World
+from pipebotd.log import get_logger
+
+log = get_logger("pipebotd.hil.arm_contact")
 
 POSITION_JOINTS = (GUIDE, "shoulder_pitch", "shoulder_yaw", "elbow")
 """The joints that move the links (the wrist only turns the probe at the TCP)."""
@@ -138,6 +141,13 @@ class ArmContact:
             else:
                 hi = mid
         hold = {n: free[n] + lo * (q[n] - free[n]) for n in drivers}
+        if not set(drivers) <= self.held:
+            log.warning(
+                "arm link against a pipe: holding the joint driving it in",
+                link=worst_link,
+                joints=sorted(set(drivers) - self.held),
+                penetration_mm=round(-1000 * worst, 1),
+            )
         for n, value in hold.items():
             j = world.joint(n)
             j.position = value

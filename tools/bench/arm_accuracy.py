@@ -30,8 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from pipebotd.config.models import ArmControl
 from pipebotd.control.arm import ArmGeometry, ArmKinematics
-from pipebotd.control.contour import CircleTrajectory, PipeContour
 from pipebotd.control.clearance import SEGMENTS, inspection_clearances
+from pipebotd.control.contour import CircleTrajectory, PipeContour
 from pipebotd.control.servo_model import ArmServos
 from pipebotd.control.sim import run_tracking
 from pipebotd.control.trajectory import (
