@@ -392,3 +392,24 @@ def test_guide_travel_to_gap_is_eq10_when_aligned_and_exact_when_yawed(
     shoulder_b = np.asarray(base_b) + KIN.shoulder_0(d0)
     shoulder_p = np.array([0.7, y_b, 0.0]) + rot_z(psi) @ shoulder_b
     assert shoulder_p[1] == pytest.approx(gap_y, abs=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-0.2, 0.2), st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.3, 0.5))
+def test_gap_centre_at_the_contour_plane_follows_the_yawed_gap(
+    y_b: float, psi: float, gap_y: float, x_0: float
+) -> None:
+    from pipebotd.control.arm import gap_centre_y_0, guide_travel_to_gap
+    from pipebotd.frames import rot_z
+
+    base_b = CFG.arm_base_b_m
+    y0 = gap_centre_y_0(x_0, y_b, psi, gap_y, base_b)
+    # The point (x_0, y0) of {0}, mapped into {P}, lies on the gap's centre line …
+    p = np.array([0.7, y_b, 0.0]) + rot_z(psi) @ (np.asarray(base_b) + np.array([x_0, y0, 0.0]))
+    assert p[1] == pytest.approx(gap_y, abs=1e-12)
+    # … and under the shoulder (x_0 = its X0) it is where Eq. 10's guide travel puts it.
+    d0 = guide_travel_to_gap(y_b, psi, gap_y, base_b, CFG.shoulder_offset_0_m)
+    shoulder = KIN.shoulder_0(d0)
+    assert gap_centre_y_0(float(shoulder[0]), y_b, psi, gap_y, base_b) == pytest.approx(
+        float(shoulder[1]), abs=1e-12
+    )

@@ -191,6 +191,27 @@ def guide_travel_to_gap(
     return (gap_centre_y_p - y_b_p - float(a[0]) * s - float(a[1]) * c) / c
 
 
+def gap_centre_y_0(
+    x_0: float,
+    y_b_p: float,
+    psi_b_rad: float,
+    gap_centre_y_p: float,
+    arm_base_b: VecLike = (0.0, 0.0, 0.0),
+) -> float:
+    """Y0 of a gap's centre line at X0 = x_0, for a base at y_B yawed by ψ_B on the pipes.
+
+    With ψ_B ≠ 0 the centre line crosses {0} obliquely: where the contour's plane
+    x = x0 lies ahead of the shoulder, the gap is x0·tanψ to the side of where it is
+    under the shoulder. {0} ∥ {B}; a point (x_0, y) of {0} has Y_P = y_B + (b_x + x_0)
+    sinψ + (b_y + y) cosψ with b = arm_base_b.
+    """
+    b = vec3(arm_base_b)
+    c, s = math.cos(psi_b_rad), math.sin(psi_b_rad)
+    if c < 0.5:
+        raise ValueError(f"base yaw {math.degrees(psi_b_rad):.1f}° too far from the pipes")
+    return (gap_centre_y_p - y_b_p - (float(b[0]) + x_0) * s) / c - float(b[1])
+
+
 class ArmKinematics:
     """FK (Eq. 8), IK (Eq. 9) and the full pose (Eq. 11) of the arm on its guide."""
 

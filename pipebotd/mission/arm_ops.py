@@ -19,7 +19,13 @@ from drivers.herkulex.client import HerkulexBus
 from drivers.microservo.client import MicroServoBus
 from pipebotd.config.models import ArmControl
 from pipebotd.config.scenario import PipeArray
-from pipebotd.control.arm import ArmGeometry, ArmJoints, ArmKinematics, guide_travel_to_gap
+from pipebotd.control.arm import (
+    ArmGeometry,
+    ArmJoints,
+    ArmKinematics,
+    gap_centre_y_0,
+    guide_travel_to_gap,
+)
 from pipebotd.control.contour import PipeContour
 from pipebotd.control.deploy import (
     DeployPoses,
@@ -179,7 +185,10 @@ def inspection_motions(
     half = cfg.guide_travel_m / 2
     if not -half <= d0 <= half:
         raise ArmError(f"the gap is {d0:+.3f} m along the guide, beyond its ±{half:.2f} m travel")
-    contour = PipeContour.from_config(cfg, gap_y0=float(kin.shoulder_0(d0)[1]))
+    # The gap's centre line where the contour's plane cuts it (beside the shoulder's once
+    # the base is yawed on the pipes).
+    gap_y0 = gap_centre_y_0(cfg.contour_x0_m, y_b_p, psi_b_rad, gap_y_p, cfg.arm_base_b_m)
+    contour = PipeContour.from_config(cfg, gap_y0=gap_y0)
     operation = kin.ik_joints(contour.position(0.0), d0)
     frames = deploy_sequence(
         DeployPoses.from_config(cfg),
