@@ -244,10 +244,11 @@ class ArmControl(Section):
     contour_t_a_s: Positive = 3.0
     contour_t_b_s: Positive = 5.0
     contour_t_c_s: Positive = 8.0
-    contour_standoff_m: NonNegative = 0.018
+    contour_standoff_m: NonNegative = 0.024
     """The contour runs this far outside the pipe surface: the TCP is the wrist centre, inside
-    the forearm's envelope (``link_radius_m``), and the probe reads within 0.02 m of the
-    surface (hil/inspection.py); 18 mm leaves 3 mm for the link and 2 mm for the probe."""
+    the forearm's envelope (``link_radius_m``), and the probe senses within 0.03 m of the
+    surface (hil/inspection.py); 24 mm leaves 9 mm for the link (base pose and yaw errors
+    of a few mm) and 6 mm for the probe."""
     contour_arc_deg: Annotated[float, Field(gt=0, le=180)] = 100.0
     """How much of each pipe's lower half the arcs of Eq. 13/15 sweep from the gap side:
     100° covers the gap side (180°), the bottom (270°) and 10° beyond it. The paper's 180°

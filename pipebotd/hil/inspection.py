@@ -24,7 +24,9 @@ from pipebotd.control.arm import GUIDE, ArmGeometry, ArmKinematics
 from pipebotd.frames import point_0_to_e
 from pipebotd.hil.world import ArrayGeometry, Vec, World
 
-CONTACT_TOLERANCE_M = 0.02
+CONTACT_TOLERANCE_M = 0.03
+"""The probe senses the surface up to this far away (a non-contact eddy-current or
+ultrasonic probe's working range; the arm keeps it ``contour_standoff_m`` off)."""
 
 
 @cache
@@ -86,13 +88,36 @@ def distance_to_surface(g: ArrayGeometry, tcp_e: Vec) -> float:
     return best
 
 
+def nearest_surface_point(g: ArrayGeometry, tcp_e: Vec) -> tuple[Vec, float]:
+    """The point of the array's pipe surfaces nearest to ``tcp_e``, and the distance to it."""
+    best: tuple[Vec, float] | None = None
+    for k in range(g.spec.n_pipes):
+        a, b = g.pipe_axis_e(k)
+        ab = b - a
+        t = float(np.clip(np.dot(tcp_e - a, ab) / np.dot(ab, ab), 0.0, 1.0))
+        on_axis = a + t * ab
+        radial = tcp_e - on_axis
+        n = float(np.linalg.norm(radial))
+        if n < 1e-12:
+            continue
+        surface: Vec = on_axis + radial * (g.pipe_radius_m / n)
+        d = n - g.pipe_radius_m
+        if best is None or d < best[1]:
+            best = (surface, d)
+    assert best is not None
+    return best
+
+
 def probe_reading(arrays: list[ArrayGeometry], tcp_e: Vec) -> float:
+    """The reading of the surface spot under the probe (within its working range): 1 on a
+    defect's centre, falling off as a Gaussian of the defect's size along the surface."""
     reading = 0.0
     for g in arrays:
-        if distance_to_surface(g, tcp_e) > CONTACT_TOLERANCE_M:
+        spot, dist = nearest_surface_point(g, tcp_e)
+        if dist > CONTACT_TOLERANCE_M:
             continue
         for d in g.spec.defects:
             p = defect_position_e(g, d.pipe, d.x_m, d.angle_deg)
-            dist = float(np.linalg.norm(tcp_e - p))
-            reading = max(reading, math.exp(-((dist / d.size_m) ** 2)))
+            along = float(np.linalg.norm(spot - p))
+            reading = max(reading, math.exp(-((along / d.size_m) ** 2)))
     return reading

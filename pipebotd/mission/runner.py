@@ -47,7 +47,7 @@ from pipebotd.control.base import (
 from pipebotd.control.collision import CollisionDetector
 from pipebotd.control.trajectory import TrajectoryGenerator
 from pipebotd.devices import Devices
-from pipebotd.frames import point_0_to_e, point_e_to_p
+from pipebotd.frames import point_0_to_e, point_e_to_p, point_p_to_e
 from pipebotd.log import get_logger
 from pipebotd.mission import task_manager as tm
 from pipebotd.mission.arm_ops import (
@@ -797,9 +797,16 @@ class MissionRunner:
         pipe = max(0, min(array.n_pipes - 1, pipe))
         span = math.dist(d.first_e, d.last_e)
         self._last_reading = d.peak
+        # The probe stands off the surface: mark the surface point under it, on that pipe.
+        r = array.pipe_diameter_m / 2
+        axis_y, axis_z = (pipe - (array.n_pipes - 1) / 2) * pitch, -r
+        dy, dz = p[1] - axis_y, p[2] - axis_z
+        n = math.hypot(dy, dz) or 1.0
+        on_surface = (float(p[0]), axis_y + dy * r / n, axis_z + dz * r / n)
+        q = point_p_to_e(on_surface, array.origin_e, math.radians(array.yaw_deg))
         self.submit(
             tm.DefectFound(
-                position_e=d.peak_e,
+                position_e=(float(q[0]), float(q[1]), float(q[2])),
                 array=array.name,
                 pipe=pipe,
                 kind="defect",

@@ -40,6 +40,7 @@ from pipebotd.control.trajectory import (
     TrajectoryGenerator,
     playtime_for,
 )
+from pipebotd.hil.inspection import CONTACT_TOLERANCE_M
 
 PAPER_AT_MM = 24.0
 PAPER_RHO_AT = 0.048
@@ -269,7 +270,8 @@ def main() -> int:
     t_bottom_c = contour.t_b_s + (contour.t_c_s - contour.t_b_s) * (math.pi / 2) / arc
     print(
         f"  TCP from the surface on the arcs: {1000 * min(on_arcs):.1f}–{1000 * max(on_arcs):.1f}"
-        f" mm (probe contact within 20 mm); each arc sweeps {contour.arc_deg:g}° from the gap "
+        f" mm (probe senses within {CONTACT_TOLERANCE_M * 1000:.0f} mm); each arc sweeps"
+        f" {contour.arc_deg:g}° from the gap "
         f"side (180°) past the bottom (270° at t {t_bottom_a:.2f} s and {t_bottom_c:.2f} s)"
     )
     print(f"wall time {wall:.1f} s")
