@@ -227,3 +227,32 @@ async def test_geofence_breach_lands_where_it_is(tmp_path: Path) -> None:
     assert run.result.exit_code == 1
     assert state["contact"] == "ground"
     assert run.complete()
+
+
+async def test_the_robot_waits_for_start_and_refuses_it_before_the_devices_are_up(
+    tmp_path: Path,
+) -> None:
+    """On the robot (autostart off) nothing moves until `pipebotctl start`."""
+    sock = tmp_path / "rec" / "operator.sock"
+    seen: list[int] = []
+
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        while not sock.exists():
+            await asyncio.sleep(0.02)
+        # Planning done, the devices still coming up: refused.
+        seen.append(await asyncio.to_thread(ctl.main, ["--socket", str(sock), "start"]))
+        with daemon.bus.subscribe("daemon/status", maxsize=100) as st:
+            await wait_topic(st, "daemon/status", lambda s: s.state == "ready")
+        await asyncio.sleep(1.0)
+        state = (await control.request({"cmd": "state"}))["world"]
+        assert state["contact"] == "ground"  # still home: it waits
+        seen.append(await asyncio.to_thread(ctl.main, ["--socket", str(sock), "start"]))
+        await wait_phase(feed, "takeoff")
+        seen.append(await asyncio.to_thread(ctl.main, ["--socket", str(sock), "abort"]))
+
+    cfg = compact_config(tmp_path, autostart=False)
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(cfg, ports, control, tmp_path, script)
+    assert seen == [ctl.EXIT_REFUSED, ctl.EXIT_OK, ctl.EXIT_OK]
+    assert run.result.exit_code == 1 and "abort" in run.mission["reason"]
+    assert run.complete()

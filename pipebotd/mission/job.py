@@ -57,12 +57,12 @@ async def mission_job(daemon: Daemon) -> int:
             devices,
             daemon.bus,
             RunnerOptions(
-                autostart=m.autostart or daemon.options.dry_run,
+                autostart=m.autostart,
                 connect_timeout_s=m.connect_timeout_s,
                 deploy_leg_s=m.deploy_leg_s,
                 console=console,
                 no_operator_s=15.0 if daemon.options.dry_run else None,
-                on_ready=lambda: notifier.ready("devices ready"),
+                on_ready=lambda: _ready(daemon, notifier),
                 on_status=notifier.status,
             ),
         )
@@ -115,6 +115,11 @@ async def mission_job(daemon: Daemon) -> int:
     if not outcome.success:
         print(f"mission FAILED: {outcome.reason}", file=sys.stderr, flush=True)
     return outcome.exit_code
+
+
+def _ready(daemon: Daemon, notifier: SdNotifier) -> None:
+    daemon.status("ready", "devices up, arm at rest")
+    notifier.ready("devices ready")
 
 
 def _fail(daemon: Daemon, reason: str) -> int:

@@ -198,12 +198,17 @@ class MissionRunner:
         self._current_inspect: tm.Phase | None = None
         self._teleop_task: asyncio.Task[None] | None = None
         self._track: list[Vec3] = []
+        self._tg: asyncio.TaskGroup | None = None
+        self._ready = False
+        """The devices are up and the arm rests: the mission may start."""
         self._last_reading = 0.0
         """The probe's peak reading of the defect being submitted (MarkDefect follows at once)."""
 
     # ------------------------------------------------------------------ MissionControl
 
     def submit(self, event: tm.Event) -> Sequence[tm.Action]:
+        if isinstance(event, tm.Start) and not self._ready:
+            return (tm.Rejected("start", "the devices are not up yet"),)
         if isinstance(event, tm.Start) and self._mission_t0 is None:
             self._mission_t0 = time.monotonic()
         before = self.state
@@ -244,9 +249,7 @@ class MissionRunner:
         steer = math.radians(
             max(-robot.steering_max_deg, min(robot.steering_max_deg, teleop.steering))
         )
-        self._teleop_task = asyncio.create_task(
-            self._teleop(v, steer, teleop.duration), name="base-teleop"
-        )
+        self._teleop_task = self._spawn(self._teleop(v, steer, teleop.duration), name="base-teleop")
         return (
             f"driving the base at {v:.3f} m/s, steering {math.degrees(steer):.1f}° "
             f"for {teleop.duration:.1f} s"
@@ -280,6 +283,7 @@ class MissionRunner:
         self.bus.publish("mission/plan", self.plan)
         self._publish_scene()
         async with asyncio.TaskGroup() as tg:
+            self._tg = tg
             device_tasks = [tg.create_task(c, name=n) for n, c in self.dev.runners()]
             monitor = tg.create_task(self._monitor(), name="mission-monitor")
             progress = tg.create_task(self._progress(), name="mission-progress")
@@ -292,6 +296,7 @@ class MissionRunner:
                     self._say(self._outcome.reason)
                     self._finished.set()
                     return self._result()
+                self._ready = True
                 if self.opt.on_ready is not None:
                     self.opt.on_ready()
                 if self.opt.autostart:
@@ -301,6 +306,7 @@ class MissionRunner:
                 await self._finished.wait()
             finally:
                 await self._shutdown()
+                self._tg = None  # nothing new once the group is closing
                 for t in (*device_tasks, monitor, progress, nobody):
                     t.cancel()
         return self._result()
@@ -418,7 +424,14 @@ class MissionRunner:
 
     def _start_step(self, coro: Coroutine[Any, Any, None], name: str) -> None:
         self._stop_step()
-        self._step_task = asyncio.create_task(coro, name=name)
+        self._step_task = self._spawn(coro, name=name)
+
+    def _spawn(self, coro: Coroutine[Any, Any, None], name: str) -> asyncio.Task[None]:
+        """A task in the runner's TaskGroup (DESIGN: no bare create_task)."""
+        if self._tg is None:
+            coro.close()
+            raise RuntimeError(f"{name}: the mission runner is not running")
+        return self._tg.create_task(coro, name=name)
 
     def _stop_step(self) -> None:
         if self._step_task is not None and not self._step_task.done():
@@ -433,7 +446,7 @@ class MissionRunner:
                 await t
 
     def _side(self, coro: Coroutine[Any, Any, None], name: str) -> None:
-        t = asyncio.create_task(coro, name=name)
+        t = self._spawn(coro, name=name)
         self._side_tasks.add(t)
         t.add_done_callback(self._side_tasks.discard)
 
@@ -507,6 +520,10 @@ class MissionRunner:
         except (DriverError, TimeoutError, ArmTripped) as exc:
             reason = str(exc) or type(exc).__name__
             self.submit(tm.CommandFailed(action.command, action.epoch, reason))
+            return
+        except Exception as exc:  # a bug: fail the command (its safe exit follows), say what
+            log.exception("command executor crashed", command=action.command.value)
+            self.submit(tm.CommandFailed(action.command, action.epoch, f"internal error: {exc!r}"))
             return
         self.submit(tm.CommandDone(action.command, action.epoch))
 
