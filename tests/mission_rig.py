@@ -100,12 +100,16 @@ class MissionRun:
 
     def messages(self, topic: str) -> list[dict[str, Any]]:
         """Every message on ``topic`` in the recording, decoded (the recording is complete)."""
-        out: list[dict[str, Any]] = []
+        return [m for _, m in self.timed(topic)]
+
+    def timed(self, topic: str) -> list[tuple[float, dict[str, Any]]]:
+        """(log time in s, message) for every message on ``topic``, in log-time order."""
+        out: list[tuple[float, dict[str, Any]]] = []
         with open(self.recording, "rb") as f:
             reader = make_reader(f)
             assert reader.get_summary() is not None  # the file was closed properly
-            for _, _, message in reader.iter_messages(topics=[topic]):
-                out.append(json.loads(message.data))
+            for _, _, message in reader.iter_messages(topics=[topic], log_time_order=True):
+                out.append((message.log_time * 1e-9, json.loads(message.data)))
         return out
 
     def complete(self) -> bool:

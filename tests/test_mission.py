@@ -108,10 +108,12 @@ async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
         run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
     assert run.result.exit_code == 1
     assert run.fault_kinds() == ["pilot_takeover"]
-    assert run.messages("mission/fault")[0]["safe_state"] == "PILOT"
-    setpoints = run.messages("autopilot/setpoint")
-    took_over = run.messages("mission/fault")[0]
-    assert took_over and setpoints  # offboard streamed before the take-over
+    ((t_fault, fault),) = run.timed("mission/fault")
+    assert fault["safe_state"] == "PILOT"
+    sent = [t for t, _ in run.timed("autopilot/setpoint")]
+    assert any(t < t_fault for t in sent)  # offboard was streaming before the take-over
+    # … and nothing after it (the link had already stopped streaming when the fault fired).
+    assert not [t for t in sent if t > t_fault]
     assert run.complete()
 
 
@@ -126,9 +128,16 @@ async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: P
 
     async with hil_process(SCENARIO, tmp_path) as (ports, control):
         run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
-    faults = run.messages("mission/fault")
-    assert faults[0]["kind"] == "fix_lost" and faults[0]["safe_state"] == "ROLLERS_STOPPED"
-    # While stopped the base was commanded zero: no roll progress between fault and resume.
+    t_lost, lost = run.timed("mission/fault")[0]
+    assert lost["kind"] == "fix_lost" and lost["safe_state"] == "ROLLERS_STOPPED"
+    # The roll started again (a second "started" of the same roll phase) once the fix came back…
+    rolls = [(t, p) for t, p in run.timed("mission/phase") if p["kind"] == "roll"]
+    t_resumed = next(t for t, p in rolls if p["state"] == "started" and t > t_lost)
+    # … and in between the base stood still on its zero command (0.5 s to stop the rollers).
+    stopped = [
+        v["position_e"][0] for t, v in run.timed("vehicle/state") if t_lost + 0.5 < t < t_resumed
+    ]
+    assert stopped and max(stopped) - min(stopped) < 0.01
     assert run.result.exit_code == 0, run.mission["reason"]
     assert run.mission["success"]
     assert run.complete()

@@ -51,11 +51,17 @@ class PipeArray(_Model):
     """The support frames at both ends: legs from the ground to the pipes, modelled as cylinders."""
     defects: list[Defect] = []
 
+    def pitch_m(self) -> float:
+        """Centre-to-centre distance of adjacent pipes, D_pipe + S_pipe."""
+        return self.pipe_diameter_m + self.gap_m
+
+    def pipe_offset_y(self, k: int) -> float:
+        """Y_P of pipe k's axis (pipes numbered 0… across the array, centred on X_P)."""
+        return (k - (self.n_pipes - 1) / 2) * self.pitch_m()
+
     def half_width_m(self) -> float:
         """From the centre-line to the outer surface of the outer pipes, across the array."""
-        return (self.n_pipes - 1) / 2 * (
-            self.pipe_diameter_m + self.gap_m
-        ) + self.pipe_diameter_m / 2
+        return (self.n_pipes - 1) / 2 * self.pitch_m() + self.pipe_diameter_m / 2
 
     def footprint_e(self) -> list[tuple[float, float]]:
         """The four corners of the array's horizontal footprint in {E} (x, y)."""

@@ -45,6 +45,8 @@ class ArmStep:
     """Set on the one period the detector trips."""
     r_ref_0: Vec | None = None
     """The TCP reference this period was checked against (None once finished)."""
+    r_measured_0: Vec | None = None
+    """FK of the measured joints this period (None once finished)."""
 
     @property
     def done(self) -> bool:
@@ -77,5 +79,7 @@ class ArmMotion:
         if trip is not None:
             self.state = MotionState.TRIPPED
             self.trip = trip
-            return ArmStep(measured, self.hold_playtime_s, self.state, eps, trip, g.r_ref_0)
-        return ArmStep(g.goals, g.playtime_s, MotionState.RUNNING, eps, None, g.r_ref_0)
+            meas = self.detector.r_measured_0
+            return ArmStep(measured, self.hold_playtime_s, self.state, eps, trip, g.r_ref_0, meas)
+        meas = self.detector.r_measured_0
+        return ArmStep(g.goals, g.playtime_s, MotionState.RUNNING, eps, None, g.r_ref_0, meas)

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from pipebotd.control.arm import ArmJoints, ArmKinematics
-from pipebotd.frames import VecLike, vec3
+from pipebotd.frames import Vec, VecLike, vec3
 
 if TYPE_CHECKING:
     from pipebotd.config.models import ArmControl
@@ -45,6 +45,8 @@ class CollisionDetector:
         self.trip: CollisionTrip | None = None
         self.epsilon_tcp_m = 0.0
         self.max_epsilon_tcp_m = 0.0
+        self.r_measured_0: Vec | None = None
+        """FK of the last measured joints (the TCP in {0}), for callers that need it too."""
         self._over = 0
 
     @classmethod
@@ -71,6 +73,7 @@ class CollisionDetector:
         """One sample; returns the trip on the sample that trips, else None."""
         ref = vec3(r_ref_0)
         meas = self.kinematics.fk_joints(measured)
+        self.r_measured_0 = meas
         eps = float(np.linalg.norm(ref - meas))
         self.epsilon_tcp_m = eps
         self.max_epsilon_tcp_m = max(self.max_epsilon_tcp_m, eps)

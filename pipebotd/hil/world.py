@@ -46,10 +46,10 @@ class ArrayGeometry:
     @property
     def pitch_m(self) -> float:
         """Centre-to-centre distance of adjacent pipes, D_pipe + S_pipe."""
-        return self.spec.pipe_diameter_m + self.spec.gap_m
+        return self.spec.pitch_m()
 
     def pipe_offset_y(self, k: int) -> float:
-        return (k - (self.spec.n_pipes - 1) / 2) * self.pitch_m
+        return self.spec.pipe_offset_y(k)
 
     def to_e(self, p_p: Vec | list[float]) -> Vec:
         out: Vec = self.origin_e + self.rotation_e_p @ np.asarray(p_p, dtype=float)
@@ -75,7 +75,7 @@ class ArrayGeometry:
         return float(self.origin_e[2] + x_p * math.tan(math.radians(self.spec.slope_deg)))
 
     def half_width_m(self) -> float:
-        return (self.spec.n_pipes - 1) / 2 * self.pitch_m + self.pipe_radius_m
+        return self.spec.half_width_m()
 
     def support_legs_e(self) -> list[tuple[Vec, Vec]]:
         """The support frames: a leg under each outer pipe at both ends, ground to pipe."""

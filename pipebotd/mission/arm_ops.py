@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Coroutine, Mapping, Sequence
+from collections.abc import Coroutine, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -157,9 +157,7 @@ class ArmIo:
 
 def gap_centre_y_p(array: PipeArray, gap: int) -> float:
     """Y_P of the centre line of gap ``gap`` (between pipes gap and gap + 1)."""
-    pitch = array.pipe_diameter_m + array.gap_m
-    offset = (array.n_pipes - 1) / 2
-    return ((gap - offset) + (gap + 1 - offset)) / 2 * pitch
+    return (array.pipe_offset_y(gap) + array.pipe_offset_y(gap + 1)) / 2
 
 
 @dataclass
@@ -265,11 +263,3 @@ def rest_frames(
         ),
         Keyframe("rest", ArmJoints.from_mapping(rest), leg_s),
     ]
-
-
-def max_abs_difference(a: Mapping[str, float], b: Mapping[str, float]) -> float:
-    return max((abs(a[k] - b[k]) for k in a if k in b), default=0.0)
-
-
-def is_finite_joints(q: ArmJoints) -> bool:
-    return all(math.isfinite(v) for v in q.as_dict().values())

@@ -47,7 +47,7 @@ from pipebotd.control.base import (
 from pipebotd.control.collision import CollisionDetector
 from pipebotd.control.trajectory import TrajectoryGenerator
 from pipebotd.devices import Devices
-from pipebotd.frames import point_0_to_e, point_e_to_p, point_p_to_e
+from pipebotd.frames import Vec, point_0_to_e, point_e_to_p, point_p_to_e
 from pipebotd.log import get_logger
 from pipebotd.mission import task_manager as tm
 from pipebotd.mission.arm_ops import (
@@ -194,15 +194,11 @@ class MissionRunner:
         self._hands_off = False
         self._deployed: InspectionMotions | None = None
         self._last_described = ""
-        self._arm_fault_reported = False
-        self._current_inspect: tm.Phase | None = None
         self._teleop_task: asyncio.Task[None] | None = None
         self._track: list[Vec3] = []
         self._tg: asyncio.TaskGroup | None = None
         self._ready = False
         """The devices are up and the arm rests: the mission may start."""
-        self._last_reading = 0.0
-        """The probe's peak reading of the defect being submitted (MarkDefect follows at once)."""
 
     # ------------------------------------------------------------------ MissionControl
 
@@ -589,8 +585,7 @@ class MissionRunner:
             arr = self.arrays[phase.array]
             p = point_e_to_p(est.position_e, arr.origin_e, math.radians(arr.yaw_deg))
             inside = -0.05 <= p[0] <= arr.length_m + 0.05
-            half = (arr.n_pipes * arr.pipe_diameter_m + (arr.n_pipes - 1) * arr.gap_m) / 2
-            if not inside or abs(p[1]) > half:
+            if not inside or abs(p[1]) > arr.half_width_m():
                 raise PhaseError(f"landed off {phase.array} (x_P {p[0]:.2f}, y_P {p[1]:.2f} m)")
             tel = self.dev.base.telemetry
             if tel is not None and tel.airborne:
@@ -615,11 +610,11 @@ class MissionRunner:
             tuple(point_e_to_p(w, array.origin_e, math.radians(array.yaw_deg)))
             for w in seg.waypoints_e
         ]
-        pose, _, _ = self._base_pose(array)
         if len(wps_p) < 2 or seg.length_m == 0.0:
             return  # the plan lands on the point: nothing to roll
+        pose, _, _ = self._base_pose(array)
         psi = pose.psi_rad if pose is not None else 0.0
-        waypoints = [Waypoint(float(w[0]), float(w[1]), psi) for w in wps_p[1:] or wps_p]
+        waypoints = [Waypoint(float(w[0]), float(w[1]), psi) for w in wps_p[1:]]
         follower = WaypointFollower(BaseGains.from_config(self.cfg.base_control, self.cfg.robot))
         follower.set_path(waypoints, array_length_m=array.length_m, start=pose)
         base = self.dev.base
@@ -685,7 +680,7 @@ class MissionRunner:
         self,
         gen: TrajectoryGenerator,
         segment: str,
-        on_period: Callable[[ArmJoints], Coroutine[Any, Any, None]] | None = None,
+        on_period: Callable[[ArmJoints, Vec], Coroutine[Any, Any, None]] | None = None,
         inspection_point: str | None = None,
     ) -> ArmJoints:
         """Stream one trajectory at the arm rate; raise ArmError on a trip or servo fault."""
@@ -705,8 +700,10 @@ class MissionRunner:
             step = motion.step(measured, reading.overloads)
             if step.goals is not None:
                 await self.arm.send(step.goals, step.playtime_s)
-            if step.r_ref_0 is not None:
+            meas = step.r_measured_0
+            if meas is None:  # the period after the last goal: no detector sample
                 meas = self.kin.fk_joints(measured)
+            if step.r_ref_0 is not None:
                 ref = step.r_ref_0
                 self.bus.publish(
                     "arm/tcp",
@@ -726,7 +723,7 @@ class MissionRunner:
                     + (f" (overloaded {', '.join(t.overloaded)})" if t.overloaded else "")
                 )
             if on_period is not None:
-                await on_period(measured)
+                await on_period(measured, meas)
             if step.state is MotionState.DONE:
                 return measured
             next_t += period
@@ -774,12 +771,10 @@ class MissionRunner:
         defect = _Defect()
         found: list[_Defect] = []
 
-        async def probe(measured: ArmJoints) -> None:
+        async def probe(measured: ArmJoints, tcp_0: Vec) -> None:
             sample = await asyncio.wait_for(self.dev.micro.read_probe(), 0.2)
             here = self._estimate() or est
-            tcp_e = point_0_to_e(
-                self.kin.fk_joints(measured), here.position_e, here.rpy_rad, cfg.arm_base_b_m
-            )
+            tcp_e = point_0_to_e(tcp_0, here.position_e, here.rpy_rad, cfg.arm_base_b_m)
             p: Vec3 = (float(tcp_e[0]), float(tcp_e[1]), float(tcp_e[2]))
             if sample.contact and sample.reading >= PROBE_THRESHOLD:
                 if defect.peak == 0.0:
@@ -809,14 +804,11 @@ class MissionRunner:
 
     def _defect_found(self, array: PipeArray, d: _Defect) -> None:
         p = point_e_to_p(d.peak_e, array.origin_e, math.radians(array.yaw_deg))
-        pitch = array.pipe_diameter_m + array.gap_m
-        pipe = round(p[1] / pitch + (array.n_pipes - 1) / 2)
-        pipe = max(0, min(array.n_pipes - 1, pipe))
+        pipe = min(range(array.n_pipes), key=lambda k: abs(p[1] - array.pipe_offset_y(k)))
         span = math.dist(d.first_e, d.last_e)
-        self._last_reading = d.peak
         # The probe stands off the surface: mark the surface point under it, on that pipe.
         r = array.pipe_diameter_m / 2
-        axis_y, axis_z = (pipe - (array.n_pipes - 1) / 2) * pitch, -r
+        axis_y, axis_z = array.pipe_offset_y(pipe), -r
         dy, dz = p[1] - axis_y, p[2] - axis_z
         n = math.hypot(dy, dz) or 1.0
         on_surface = (float(p[0]), axis_y + dy * r / n, axis_z + dz * r / n)
@@ -828,6 +820,7 @@ class MissionRunner:
                 pipe=pipe,
                 kind="defect",
                 size_m=round(max(span, 0.005), 4),
+                reading=d.peak,
             )
         )
 
@@ -859,7 +852,7 @@ class MissionRunner:
             position_e=f.position_e,
             kind=f.kind,
             size_m=f.size_m or 0.0,
-            reading=self._last_reading,
+            reading=f.reading or 0.0,
         )
         self._defects.append(msg)
         self.bus.publish("mission/defect", msg)

@@ -411,6 +411,8 @@ class DefectFound:
     pipe: int | None = None
     kind: str = "defect"
     size_m: float | None = None
+    reading: float | None = None
+    """The probe's peak reading over it (0 = sound surface, 1 = the defect's centre)."""
 
 
 @dataclass(frozen=True, slots=True)
