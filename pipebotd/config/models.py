@@ -270,7 +270,7 @@ class Mission(Section):
     """Every device must be up (autopilot armable, station tracking) within this time."""
     deploy_leg_s: Annotated[float, Field(ge=1.0, le=10.0)] = 2.0
     """Each leg of the arm's deploy / retrieve sequence (lift, position, rotate, unfold).
-    At 2 s the servos' lag keeps the TCP within 20 mm of its reference (dry-run, p99 17 mm);
+    At 2 s the servos' lag keeps the TCP within 11 mm of its reference (dry-run, p99 10 mm);
     much faster and it nears the collision detector's threshold (30 mm) with no contact."""
     on_arm_fault: Literal["continue", "abort"] = "continue"
     low_battery_fraction: Annotated[float, Field(ge=0, le=1)] = 0.25
