@@ -96,6 +96,44 @@ async def test_link_loss_in_flight_ends_with_the_pilot(tmp_path: Path) -> None:
     assert run.complete()
 
 
+async def test_link_lost_in_the_return_take_off_never_takes_off_twice(tmp_path: Path) -> None:
+    sock = tmp_path / "rec" / "operator.sock"
+
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        await wait_phase(feed, "roll")
+        assert await asyncio.to_thread(ctl.main, ["--socket", str(sock), "return-home"]) == 0
+        with daemon.bus.subscribe("autopilot/command", maxsize=100) as commands:
+            await wait_phase(feed, "takeoff")  # the return's, from the array
+            # PX4 took the command: it climbs on by itself while we cannot see it (MAVSDK
+            # calls the link lost 3 s after the last heartbeat, the climb is done by then).
+            await wait_topic(commands, "autopilot/command", lambda c: c.command == "takeoff")
+        await control.request({"cmd": "fault", "device": "autopilot", "set": {"link_loss": True}})
+        await wait_topic(feed, "mission/fault", lambda f: f.kind == "link_lost")
+        await asyncio.sleep(1.0)
+        await control.request({"cmd": "fault", "device": "autopilot", "set": {"link_loss": False}})
+
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(compact_config(tmp_path), ports, control, tmp_path, script)
+        state = (await control.request({"cmd": "state"}))["world"]
+    assert run.fault_kinds() == ["link_lost"]
+    t_lost = run.timed("mission/fault")[0][0]
+    (t_return,) = [t for t, r in run.timed("operator/request") if "return-home" in r["line"]]
+    phases = [(t, p) for t, p in run.timed("mission/phase") if t > t_return]
+    takeoff = [(t, p["state"]) for t, p in phases if p["kind"] == "takeoff"]
+    # The link went while the take-off climbed, and came back with the vehicle in the air:
+    # the return carried on by itself, from the air, with the one take-off command.
+    assert takeoff[0][1] == "started" and takeoff[0][0] < t_lost
+    rolls = [p["state"] for p in run.messages("mission/phase") if p["kind"] == "roll"]
+    assert rolls == ["started", "interrupted"]  # by the operator, not its own failure
+    commands = [t for t, c in run.timed("autopilot/command") if c["command"] == "takeoff"]
+    assert len([t for t in commands if t > t_return]) == 1
+    assert [p["kind"] for t, p in phases if p["state"] == "done"][-2:] == ["fly", "land"]
+    assert run.result.exit_code == 1 and "returned home" in run.mission["reason"]
+    assert state["contact"] == "ground"
+    assert math.dist(state["position_e"][:2], (1.0, 1.0)) < 0.3  # home
+    assert run.complete()
+
+
 async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
         await wait_phase(feed, "fly")

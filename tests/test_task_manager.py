@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from mission_plans import inspection_plan
 
@@ -700,6 +700,31 @@ def test_px4_disarming_by_itself_before_take_off_re_arms() -> None:
     assert t.state.mode is Mode.COMPLETED
 
 
+def test_link_back_mid_return_take_off_judges_the_step_by_the_fresh_facts() -> None:
+    t = run_to(3)  # rolling on array-1
+    t.run(t.feed(OperatorReturnHome()), until=lambda a: isinstance(a, StartPhase))
+    assert t.state.mode is Mode.RETURNING
+    takeoff = t.state.current
+    assert isinstance(takeoff, Phase) and takeoff.kind is K.TAKEOFF
+    t.feed(LinkLost())  # the take-off climbs on while the link is down
+    assert t.state.mode is Mode.LINK_LOST
+    out = t.feed(LinkRestored(armed=True, airborne=True))
+    # no second take-off: the first completed while suspended; the return flight goes on
+    started = [a.phase for a in out if isinstance(a, StartPhase)]
+    assert [p.kind for p in started] == [K.FLY] and started[0].return_home
+    assert takeoff.index in t.state.done_phases
+    t.run(out)
+    assert t.state.mode is Mode.ABORTED and not t.state.facts.airborne
+    assert t.state.reason == "returned home: operator request"  # not the link's
+
+
+def test_link_back_on_the_array_still_on_the_array_holds_the_rollers() -> None:
+    t = run_to(3)
+    t.feed(LinkLost())
+    out = t.feed(LinkRestored(armed=False, airborne=False))
+    assert t.state.mode is Mode.ROLLERS_STOPPED and kinds_of(out) == ["StopRollers", "CancelTimer"]
+
+
 def test_armed_on_the_array_disarms_before_rolling() -> None:
     t = run_to(3)
     t.feed(OperatorPause())
@@ -871,6 +896,7 @@ class Vehicle:
     where: str = "home"
     arm_deployed: bool = False
     pilot: bool = False
+    takeoffs_in_air_skipped: int = 0
     violations: list[str] = field(default_factory=list)
 
     def report(self) -> VehicleReport:
@@ -883,12 +909,16 @@ class Vehicle:
         if isinstance(a, StartPhase):
             p = a.phase
             if p.kind is K.TAKEOFF:
-                if self.airborne or self.arm_deployed:
-                    self.violations.append(
-                        f"take-off {p.index} air={self.airborne} arm={self.arm_deployed}"
-                    )
+                if self.arm_deployed:
+                    self.violations.append(f"take-off {p.index} with the arm deployed")
                 if not self.armed:  # PX4 disarmed by itself meanwhile: it refuses
                     return [PhaseFailed(p.index, a.epoch, "not armed")]
+                if self.airborne:
+                    # Started again after a suspension that outran the reports (the machine's
+                    # own facts said on the ground: check_invariants holds it to them). The
+                    # runner finds the vehicle in the air and commands nothing.
+                    self.takeoffs_in_air_skipped += 1
+                    return [PhaseDone(p.index, a.epoch)]
             elif p.kind in (K.FLY, K.LAND):
                 if not self.airborne:
                     self.violations.append(f"{p.kind} {p.index} on the ground")
@@ -954,6 +984,9 @@ DISTURBANCES = st.sampled_from(
     st.integers(1, 3),
     st.lists(st.sampled_from(["resume", "abort", "return"]), min_size=1, max_size=5),
 )
+# Found by CI: the link drops while the return flight's take-off climbs; on its return the
+# machine took off again with the vehicle already in the air.
+@example([(11, "link"), (11, "return"), (15, "link")], "continue", 1, ["resume"])
 def test_closed_loop_every_run_ends_in_a_safe_state(
     disturbances: list[tuple[int, str]], on_fault: str, n_points: int, operator: list[str]
 ) -> None:
@@ -1004,6 +1037,8 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
         for due, ev in list(later):
             if due <= tick:
                 later.remove((due, ev))
+                if isinstance(ev, LinkRestored):  # the runner reports the link back with
+                    ev = LinkRestored(v.armed, v.airborne)  # telemetry sent since
                 inbox.append(ev)
         if not inbox:
             if state.terminal:

@@ -293,10 +293,15 @@ class AutopilotLink:
         """We asked for offboard, PX4 granted it, and nothing has taken it away since."""
         return self._offboard_engaged
 
-    def _event(self, kind: str, detail: str, severity: Literal[
-            "debug", "info", "warning", "error"] = "info") -> None:
-        getattr(log, "warning" if severity == "error" else severity)("autopilot %s: %s", kind,
-                                                                     detail)
+    def _event(
+        self,
+        kind: str,
+        detail: str,
+        severity: Literal["debug", "info", "warning", "error"] = "info",
+    ) -> None:
+        getattr(log, "warning" if severity == "error" else severity)(
+            "autopilot %s: %s", kind, detail
+        )
         self.publish(f"{DEVICE}/event", DeviceEvent(DEVICE, kind, detail, severity))
 
     # ---- run --------------------------------------------------------------------------------
@@ -304,16 +309,19 @@ class AutopilotLink:
     async def run(self) -> None:
         """Connect and serve until cancelled; a lost system is waited for, never fatal."""
         while True:
-            mavsdk = Mavsdk(Configuration.create_with_component_type(
-                ComponentType.COMPANION_COMPUTER))
+            mavsdk = Mavsdk(
+                Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+            )
             self._mavsdk = mavsdk
             try:
                 await mavsdk.add_any_connection(self.url)
                 system = await mavsdk.first_autopilot(timeout_s=self.connect_timeout_s)
                 if system is None:
-                    self._event("no_autopilot",
-                                f"no autopilot on {self.url} in {self.connect_timeout_s} s",
-                                "warning")
+                    self._event(
+                        "no_autopilot",
+                        f"no autopilot on {self.url} in {self.connect_timeout_s} s",
+                        "warning",
+                    )
                     continue
                 await self._serve(system)
             except MavsdkError as exc:
@@ -348,8 +356,7 @@ class AutopilotLink:
         except AutopilotError as exc:  # the rates come again with the next recovery
             self._event("rate_request_failed", str(exc), "warning")
         async with asyncio.TaskGroup() as tg:
-            streams: list[tuple[str, Callable[[], AsyncIterator[Any]],
-                                Callable[[Any], None]]] = [
+            streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
                 ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_position),
                 ("attitude", tel.subscribe_attitude_euler, self._on_attitude),
                 ("landed_state", tel.subscribe_landed_state, self._on_landed),
@@ -361,15 +368,15 @@ class AutopilotLink:
             ]
             if self.record_mavlink:
                 direct = MavlinkDirectAsync(system)
-                streams.append(("mavlink", lambda: direct.subscribe_message(""),
-                                self._on_mavlink))
+                streams.append(("mavlink", lambda: direct.subscribe_message(""), self._on_mavlink))
             for name, subscribe, handler in streams:
                 tg.create_task(self._stream(subscribe, handler), name=f"autopilot-{name}")
             tg.create_task(self._connection_monitor(system), name="autopilot-link")
             tg.create_task(self._setpoint_streamer(), name="autopilot-setpoints")
 
-    async def _stream(self, subscribe: Callable[[], AsyncIterator[Any]],
-                      handler: Callable[[Any], None]) -> None:
+    async def _stream(
+        self, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
+    ) -> None:
         gen = subscribe()
         try:
             async for sample in gen:
@@ -386,13 +393,18 @@ class AutopilotLink:
 
     def _on_position(self, s: Any) -> None:
         p, v = s.position, s.velocity
-        self.position = PositionVelocityNed(time.monotonic_ns(), p.north_m, p.east_m, p.down_m,
-                                            v.north_m_s, v.east_m_s, v.down_m_s)
+        self.position = PositionVelocityNed(
+            time.monotonic_ns(), p.north_m, p.east_m, p.down_m, v.north_m_s, v.east_m_s, v.down_m_s
+        )
         self.publish(f"{DEVICE}/position_velocity_ned", self.position)
 
     def _on_attitude(self, s: Any) -> None:
-        self.attitude = Attitude(time.monotonic_ns(), math.radians(s.roll_deg),
-                                 math.radians(s.pitch_deg), math.radians(s.yaw_deg))
+        self.attitude = Attitude(
+            time.monotonic_ns(),
+            math.radians(s.roll_deg),
+            math.radians(s.pitch_deg),
+            math.radians(s.yaw_deg),
+        )
         self.publish(f"{DEVICE}/attitude", self.attitude)
 
     def _on_landed(self, s: Any) -> None:
@@ -409,9 +421,14 @@ class AutopilotLink:
 
     def _on_health(self, s: Any) -> None:
         self.health = Health(
-            time.monotonic_ns(), s.is_gyrometer_calibration_ok, s.is_accelerometer_calibration_ok,
-            s.is_magnetometer_calibration_ok, s.is_local_position_ok, s.is_global_position_ok,
-            s.is_home_position_ok, s.is_armable,
+            time.monotonic_ns(),
+            s.is_gyrometer_calibration_ok,
+            s.is_accelerometer_calibration_ok,
+            s.is_magnetometer_calibration_ok,
+            s.is_local_position_ok,
+            s.is_global_position_ok,
+            s.is_home_position_ok,
+            s.is_armable,
         )
         self.publish(f"{DEVICE}/health", self.health)
         if self.health.armable and self.health.local_position_ok:
@@ -422,15 +439,21 @@ class AutopilotLink:
         self.publish(f"{DEVICE}/status_text", msg)
 
     def _on_mavlink(self, m: Any) -> None:
-        self.publish(f"{DEVICE}/mavlink", MavlinkRecord(
-            time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json))
+        self.publish(
+            f"{DEVICE}/mavlink",
+            MavlinkRecord(
+                time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json
+            ),
+        )
 
     async def _request_rates(self) -> None:
         # Action sets EXTENDED_SYS_STATE to 1 Hz when created: ask again afterwards.
         tel = self._telemetry
         if tel is not None:
-            await self._call("set_rate_landed_state",
-                             lambda: tel.set_rate_landed_state(self.landed_state_rate_hz))
+            await self._call(
+                "set_rate_landed_state",
+                lambda: tel.set_rate_landed_state(self.landed_state_rate_hz),
+            )
 
     async def _connection_monitor(self, system: Any) -> None:
         """Link loss and recovery; a rebooted PX4 forgot our message rates, so ask again."""
@@ -459,8 +482,7 @@ class AutopilotLink:
         else:
             if self._offboard_engaged:
                 self._offboard_engaged = False
-                self._event("offboard_lost", "link lost while in offboard; PX4 failsafes",
-                            "error")
+                self._event("offboard_lost", "link lost while in offboard; PX4 failsafes", "error")
             self._event("link_lost", "no heartbeat from the autopilot", "error")
 
     def _on_flight_mode(self, s: Any) -> None:
@@ -478,12 +500,14 @@ class AutopilotLink:
             if not self.pilot_in_control:
                 self.pilot_in_control = True
                 self._offboard_engaged = False
-                self._event("pilot_takeover", f"{previous} → {name}: the pilot has control",
-                            "warning")
+                self._event(
+                    "pilot_takeover", f"{previous} → {name}: the pilot has control", "warning"
+                )
         elif self._offboard_engaged and name != "OFFBOARD":
             self._offboard_engaged = False
-            self._event("offboard_lost", f"PX4 left offboard by itself: {previous} → {name}",
-                        "error")
+            self._event(
+                "offboard_lost", f"PX4 left offboard by itself: {previous} → {name}", "error"
+            )
 
     # ---- commands ---------------------------------------------------------------------------
 
@@ -493,8 +517,9 @@ class AutopilotLink:
         if self.pilot_in_control:
             raise PilotInControl(f"{command}: the safety pilot has control")
 
-    async def _call(self, command: str, make: Callable[[], Awaitable[T]], args: str = "",
-                    quiet: bool = False) -> T:
+    async def _call(
+        self, command: str, make: Callable[[], Awaitable[T]], args: str = "", quiet: bool = False
+    ) -> T:
         """One MAVSDK request with a timeout, its result recorded by name."""
         t0 = time.monotonic()
         result = "SUCCESS"
@@ -511,11 +536,18 @@ class AutopilotLink:
                 raise CommandTimeout(f"{command}: {result}") from exc
             raise CommandRejected(command, result) from exc
         finally:
-            record = CommandRecord(time.monotonic_ns(), command, args, result,
-                                   time.monotonic() - t0)
+            record = CommandRecord(
+                time.monotonic_ns(), command, args, result, time.monotonic() - t0
+            )
             self.publish(f"{DEVICE}/command", record)
-            log.log(logging.DEBUG if quiet and result == "SUCCESS" else logging.INFO,
-                    "autopilot %s(%s) → %s in %.3f s", command, args, result, record.duration_s)
+            log.log(
+                logging.DEBUG if quiet and result == "SUCCESS" else logging.INFO,
+                "autopilot %s(%s) → %s in %.3f s",
+                command,
+                args,
+                result,
+                record.duration_s,
+            )
 
     async def _wait_for(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
         try:
@@ -524,7 +556,8 @@ class AutopilotLink:
         except TimeoutError:
             raise CommandTimeout(
                 f"{what} not reached in {timeout_s:.1f} s (mode {self.flight_mode}, "
-                f"landed {self.landed_state})") from None
+                f"landed {self.landed_state})"
+            ) from None
 
     async def wait_ready(self, timeout_s: float) -> None:
         """Connected, healthy and armable, with a local position."""
@@ -532,8 +565,10 @@ class AutopilotLink:
             async with asyncio.timeout(timeout_s):
                 await self._ready.wait()
         except TimeoutError:
-            raise CommandTimeout(f"autopilot not ready in {timeout_s} s "
-                                 f"(connected {self._connected}, health {self.health})") from None
+            raise CommandTimeout(
+                f"autopilot not ready in {timeout_s} s "
+                f"(connected {self._connected}, health {self.health})"
+            ) from None
 
     async def arm(self) -> None:
         self._require_link("arm")
@@ -548,18 +583,28 @@ class AutopilotLink:
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
         """Climb to ``altitude_m`` above home; returns in HOLD once the climb is over."""
         self._require_link("takeoff")
-        await self._call("set_takeoff_altitude",
-                         lambda: self._action.set_takeoff_altitude(altitude_m), f"{altitude_m}")
+        await self._call(
+            "set_takeoff_altitude",
+            lambda: self._action.set_takeoff_altitude(altitude_m),
+            f"{altitude_m}",
+        )
         self._requested_modes.update({"TAKEOFF", "HOLD"})
         await self._call("takeoff", lambda: self._action.takeoff(), f"{altitude_m}")
         budget = timeout_s if timeout_s is not None else 10.0 + 2.0 * altitude_m
-        await self._wait_for("take-off started",
-                             lambda: self.flight_mode == "TAKEOFF"
-                             or self.landed_state in ("TAKING_OFF", "IN_AIR"),
-                             self.command_timeout_s)
-        await self._wait_for("take-off complete",
-                             lambda: self.flight_mode == "HOLD" and self.landed_state == "IN_AIR",
-                             budget)
+        await self._wait_for(
+            "take-off started",
+            lambda: self.flight_mode == "TAKEOFF" or self.landed_state in ("TAKING_OFF", "IN_AIR"),
+            self.command_timeout_s,
+        )
+        await self.wait_takeoff_complete(budget)
+
+    async def wait_takeoff_complete(self, timeout_s: float) -> None:
+        """Until PX4 ends a take-off in HOLD, in the air (at once if it already has)."""
+        await self._wait_for(
+            "take-off complete",
+            lambda: self.flight_mode == "HOLD" and self.landed_state == "IN_AIR",
+            timeout_s,
+        )
 
     async def land(self, timeout_s: float | None = None) -> None:
         """Land here; returns once PX4 reports the vehicle on the ground (or an array top)."""
@@ -583,8 +628,11 @@ class AutopilotLink:
         self._offboard_engaged = False
         self._requested_modes.add("RETURN_TO_LAUNCH")
         await self._call("return_to_launch", lambda: self._action.return_to_launch())
-        await self._wait_for("return to launch", lambda: self.flight_mode == "RETURN_TO_LAUNCH",
-                             self.command_timeout_s)
+        await self._wait_for(
+            "return to launch",
+            lambda: self.flight_mode == "RETURN_TO_LAUNCH",
+            self.command_timeout_s,
+        )
 
     async def start_offboard(self) -> None:
         """Enter offboard at the latest setpoint (or, with none, where the vehicle is)."""
@@ -599,8 +647,9 @@ class AutopilotLink:
         await self._send_setpoint(self._current_setpoint())
         self._requested_modes.add("OFFBOARD")
         await self._call("offboard_start", lambda: self._offboard.start())
-        await self._wait_for("offboard", lambda: self.flight_mode == "OFFBOARD",
-                             self.command_timeout_s)
+        await self._wait_for(
+            "offboard", lambda: self.flight_mode == "OFFBOARD", self.command_timeout_s
+        )
         self._offboard_engaged = True
         self._requested_modes.clear()  # from here on, any other mode is not ours
         self._event("offboard_started", "streaming setpoints")
@@ -621,18 +670,22 @@ class AutopilotLink:
 
     # ---- setpoints --------------------------------------------------------------------------
 
-    def set_position_setpoint_ned(self, north_m: float, east_m: float, down_m: float,
-                                  yaw_rad: float) -> None:
+    def set_position_setpoint_ned(
+        self, north_m: float, east_m: float, down_m: float, yaw_rad: float
+    ) -> None:
         """The controller's latest position setpoint; refreshes the watchdog. Never blocks."""
-        self._setpoint = _Setpoint("position_ned", (north_m, east_m, down_m, yaw_rad),
-                                   time.monotonic_ns())
+        self._setpoint = _Setpoint(
+            "position_ned", (north_m, east_m, down_m, yaw_rad), time.monotonic_ns()
+        )
         self.setpoints_set += 1
         self._setpoint_fresh.set()
 
-    def set_velocity_setpoint_ned(self, north_m_s: float, east_m_s: float, down_m_s: float,
-                                  yaw_rad: float) -> None:
-        self._setpoint = _Setpoint("velocity_ned", (north_m_s, east_m_s, down_m_s, yaw_rad),
-                                   time.monotonic_ns())
+    def set_velocity_setpoint_ned(
+        self, north_m_s: float, east_m_s: float, down_m_s: float, yaw_rad: float
+    ) -> None:
+        self._setpoint = _Setpoint(
+            "velocity_ned", (north_m_s, east_m_s, down_m_s, yaw_rad), time.monotonic_ns()
+        )
         self.setpoints_set += 1
         self._setpoint_fresh.set()
 
@@ -652,8 +705,10 @@ class AutopilotLink:
             await self._offboard.set_velocity_ned(VelocityNedYaw(n, e, d, math.degrees(yaw)))
         self.setpoints_sent += 1
         now = time.monotonic_ns()
-        self.publish(f"{DEVICE}/setpoint", SetpointRecord(
-            now, sp.kind, n, e, d, yaw, (now - sp.t_mono_ns) * 1e-9))
+        self.publish(
+            f"{DEVICE}/setpoint",
+            SetpointRecord(now, sp.kind, n, e, d, yaw, (now - sp.t_mono_ns) * 1e-9),
+        )
 
     async def _setpoint_streamer(self) -> None:
         """Send each fresh setpoint at once; check the watchdog at the configured rate."""
@@ -681,9 +736,12 @@ class AutopilotLink:
     async def _trip_watchdog(self) -> None:
         self.watchdog_trips += 1
         self._offboard_engaged = False
-        self._event("setpoint_watchdog",
-                    f"no fresh setpoint for {self._setpoint_age_s():.2f} s "
-                    f"(> {self.setpoint_watchdog_s} s): hold", "error")
+        self._event(
+            "setpoint_watchdog",
+            f"no fresh setpoint for {self._setpoint_age_s():.2f} s "
+            f"(> {self.setpoint_watchdog_s} s): hold",
+            "error",
+        )
         try:
             await self.hold()
         except AutopilotError as exc:
@@ -691,9 +749,14 @@ class AutopilotLink:
 
     # ---- external position ------------------------------------------------------------------
 
-    async def send_external_position(self, north_m: float, east_m: float, down_m: float,
-                                     variance_m2: float = 1e-4,
-                                     time_usec: int | None = None) -> None:
+    async def send_external_position(
+        self,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        variance_m2: float = 1e-4,
+        time_usec: int | None = None,
+    ) -> None:
         """A total-station fix as VISION_POSITION_ESTIMATE in PX4's local NED (home origin).
 
         The attitude is unknown to the total station: its covariance is marked as such.
@@ -710,8 +773,13 @@ class AutopilotLink:
             pose_covariance=Covariance(cov),
         )
         mocap = self._mocap
-        await self._call("set_vision_position_estimate",
-                         lambda: mocap.set_vision_position_estimate(estimate),
-                         f"{north_m:.3f},{east_m:.3f},{down_m:.3f}", quiet=True)
-        self.publish(f"{DEVICE}/external_position", ExternalPositionRecord(
-            time.monotonic_ns(), north_m, east_m, down_m, variance_m2))
+        await self._call(
+            "set_vision_position_estimate",
+            lambda: mocap.set_vision_position_estimate(estimate),
+            f"{north_m:.3f},{east_m:.3f},{down_m:.3f}",
+            quiet=True,
+        )
+        self.publish(
+            f"{DEVICE}/external_position",
+            ExternalPositionRecord(time.monotonic_ns(), north_m, east_m, down_m, variance_m2),
+        )

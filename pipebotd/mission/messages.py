@@ -33,7 +33,10 @@ class PhaseChange(Message):
     name: str
     """e.g. "take-off", "go to landing point on array-1", "land", "roll to IP-1", "inspect IP-1"."""
     kind: Literal["takeoff", "fly", "land", "roll", "inspect"]
-    state: Literal["started", "done", "failed", "aborted"]
+    state: Literal["started", "done", "failed", "interrupted", "aborted"]
+    """failed: by its own fault (an error, a timeout, offboard refused, the arm);
+    interrupted: stopped by a failsafe or the operator, it may start again; aborted: the
+    run ended during it."""
     array: str | None = None
     inspection_point: str | None = None
     detail: str = ""

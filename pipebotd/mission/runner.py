@@ -27,7 +27,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from drivers.autopilot.client import AutopilotError, CommandRejected
+from drivers.autopilot.client import AutopilotError, AutopilotLink, CommandRejected
 from drivers.autopilot.frames import enu_to_ned, yaw_enu_to_ned
 from drivers.common.errors import DriverError
 from pipebotd.bus import Bus
@@ -88,6 +88,29 @@ ARRIVAL_TOLERANCE_M = 0.08
 """A fly phase ends this close to its last waypoint (and slower than 0.2 m/s)."""
 PROBE_THRESHOLD = 0.3
 """Probe readings above this (0 = sound surface, 1 = the defect's centre) mark a defect."""
+LINK_FRESH_TELEMETRY_S = 2.0
+"""After the link returns, how long to wait for armed and landed-state samples sent since
+before reporting it back with the facts as they were last known."""
+
+
+def _fresh_since(ap: AutopilotLink, t_ns: int) -> bool:
+    """Both the armed and the landed-state streams have a sample newer than ``t_ns``."""
+    return (
+        ap.armed_sample is not None
+        and ap.armed_sample.t_mono_ns > t_ns
+        and ap.landed is not None
+        and ap.landed.t_mono_ns > t_ns
+    )
+
+
+_OWN_FAILURES = (
+    tm.PhaseFailed,
+    tm.Timeout,
+    tm.OffboardRejected,
+    tm.ArmCollision,
+    tm.ServoFault,
+)
+"""Events that end a phase as "failed"; any other stop short of done "interrupted" it."""
 
 
 class PhaseError(Exception):
@@ -533,6 +556,14 @@ class MissionRunner:
         return yaw_enu_to_ned(math.radians(yaw_deg))
 
     async def _takeoff(self, phase: tm.Phase) -> None:
+        ap = self.dev.autopilot
+        if ap.armed and self._airborne():
+            # The take-off went on while the mission was suspended (a link lost mid-climb):
+            # never command another in the air; let a climb under way finish.
+            log.info("take-off: already in the air", phase=phase.index, mode=ap.flight_mode)
+            if ap.flight_mode == "TAKEOFF":
+                await ap.wait_takeoff_complete(phase.timeout_s)
+            return
         est = self._require_estimate()
         wps = phase.segment.waypoints_e
         target_z = wps[-1][2] if wps and not phase.return_home else est.position_e[2] + 0.75
@@ -882,6 +913,7 @@ class MissionRunner:
         period = 1.0 / MONITOR_HZ
         last_report: tuple[bool, bool] | None = None
         link_ok = True
+        restored_ns = 0
         pilot = False
         fix_ok = True
         had_fix = False
@@ -898,11 +930,19 @@ class MissionRunner:
             if not ap.link_ok and link_ok and self._connected_once():
                 link_ok = False
                 self.submit(tm.LinkLost())
-            elif ap.link_ok and not link_ok:
-                link_ok = True
-                self.submit(tm.LinkRestored())
             report = (ap.armed, self._airborne())
-            if ap.link_ok and report != last_report:
+            if ap.link_ok and not link_ok:
+                # Report the link back only with telemetry sent after it returned: the
+                # machine judges the interrupted step from these facts.
+                restored_ns = restored_ns or time.monotonic_ns()
+                if _fresh_since(ap, restored_ns) or (
+                    time.monotonic_ns() - restored_ns > LINK_FRESH_TELEMETRY_S * 1e9
+                ):
+                    link_ok = True
+                    restored_ns = 0
+                    last_report = report
+                    self.submit(tm.LinkRestored(*report))
+            if link_ok and ap.link_ok and report != last_report:
                 last_report = report
                 self.submit(tm.VehicleReport(*report))
             if ap.pilot_in_control and not pilot:
@@ -1022,15 +1062,18 @@ class MissionRunner:
             ):
                 done = isinstance(event, tm.PhaseDone)
                 t.ended_s = now
-                t.state = (
-                    "done" if done else ("aborted" if after.mode in tm.TERMINAL_MODES else "failed")
-                )
+                if done:
+                    t.state = "done"
+                elif after.mode in tm.TERMINAL_MODES:
+                    t.state = "aborted"
+                elif isinstance(event, _OWN_FAILURES):
+                    t.state = "failed"
+                else:  # a failsafe or the operator stopped it; it may start again
+                    t.state = "interrupted"
                 self._publish_phase(b, t.state, now, "" if done else after.reason)
                 if done:
                     took = t.ended_s - t.started_s
-                    self._say(
-                        f"phase {b.index + 1}/{len(self.phases)} {b.title}: done in {took:.1f} s"
-                    )
+                    self._say(f"{self._phase_label(b)}: done in {took:.1f} s")
         if (
             isinstance(a, tm.Phase)
             and after.mode in tm.ACTIVE_MODES
@@ -1039,10 +1082,14 @@ class MissionRunner:
             self._timings.append(PhaseTiming(a.index, a.title, a.kind.value, now))
             self._publish_phase(a, "started", now, "")
             self._say(
-                f"phase {a.index + 1}/{len(self.phases)} {a.title}: waiting for {a.waits_for} "
-                f"(ETA {_clock(self._eta_s())})"
+                f"{self._phase_label(a)}: waiting for {a.waits_for} (ETA {_clock(self._eta_s())})"
             )
         self._fault_for(before, after, event)
+
+    def _phase_label(self, p: tm.Phase) -> str:
+        """``phase 3/13 <title>``; the return flight's phases are not in the plan's count."""
+        n = len(self.phases)
+        return f"phase {p.index + 1}/{n} {p.title}" if p.index < n else p.title
 
     _FAULT_KINDS: ClassVar[dict[type, str]] = {
         tm.LinkLost: "link_lost",

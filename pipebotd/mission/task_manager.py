@@ -351,7 +351,15 @@ class LinkLost:
 
 @dataclass(frozen=True, slots=True)
 class LinkRestored:
-    pass
+    """MAVLink heartbeats are back, with the vehicle's state as telemetry now reports it.
+
+    While the link was down a step may have gone on without us (a take-off climbing, a
+    landing touching down): the machine must judge the step from these facts, not from
+    what it knew before the loss. ``None`` leaves a fact as it was.
+    """
+
+    armed: bool | None = None
+    airborne: bool | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -844,8 +852,10 @@ def _suspend(
         actions.append(SetTimer(epoch, state.config.fix_lost_hold_s, "a total-station fix"))
     else:
         actions.append(CancelTimer())
+    # A safety program suspended keeps its own reason: it is what the run ends with.
+    reason = state.reason if resume in (Mode.RETURNING, Mode.ABORTING) else why.value
     state = replace(
-        state, mode=mode, resume_mode=resume, hold_reason=why, epoch=epoch, reason=why.value
+        state, mode=mode, resume_mode=resume, hold_reason=why, epoch=epoch, reason=reason
     )
     return state, tuple(actions)
 
@@ -1011,8 +1021,12 @@ def _update_facts(state: MissionState, event: Event) -> MissionState:
             )
         case LinkLost():
             f = replace(f, link_ok=False)
-        case LinkRestored():
+        case LinkRestored(armed=armed, airborne=airborne):
             f = replace(f, link_ok=True)
+            if armed is not None:
+                f = replace(f, armed=armed)
+            if airborne is not None:
+                f = replace(f, airborne=airborne, on_array=None if airborne else f.on_array)
         case FixLost():
             f = replace(f, fix_ok=False)
         case FixRestored():
