@@ -9,9 +9,17 @@ from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from pipebotd.config import load_scenario
 from pipebotd.config.scenario import Scenario
+
+# `make test` (and so CI) runs the property tests on a fixed seed: what passed here passes
+# there. `make fuzz` explores on a fresh random seed each run (and ten times the examples
+# where a test does not set its own); what it finds becomes an @example.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("fuzz", max_examples=1000, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_SCENARIO = ROOT / "config" / "scenarios" / "paper-two-arrays.toml"
