@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from drivers.autopilot.frames import (
@@ -74,10 +74,14 @@ def test_small_attitude_signs() -> None:
 
 
 @given(tilt, tilt, angle)
+@example(0.9375, 1.125, -math.pi)
 def test_quaternion_round_trip(roll: float, pitch: float, yaw: float) -> None:
     q = quaternion_from_rpy(roll, pitch, yaw)
     assert sum(c * c for c in q) == pytest.approx(1.0)
-    assert rpy_from_quaternion(q) == pytest.approx((roll, pitch, yaw), abs=1e-7)
+    r, p, y = rpy_from_quaternion(q)
+    assert (r, p) == pytest.approx((roll, pitch), abs=1e-7)
+    # yaw ±π are the same heading (found by `make fuzz`: -π came back as +π)
+    assert math.remainder(y - yaw, math.tau) == pytest.approx(0.0, abs=1e-7)
 
 
 def test_geodetic_projection() -> None:

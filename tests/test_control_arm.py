@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from pipebotd.config.models import ArmControl
@@ -163,6 +163,7 @@ def test_eq11_full_pose_agrees_with_eq8(q: ArmJoints, tool: float) -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(joints_in_limits, st.tuples(*(st.floats(-1, 1, allow_nan=False),) * 3))
+@example(ArmJoints(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 1e-8, 1.0))  # 1e-8 rad off the axis
 def test_wrist_points_the_tool_where_asked(q: ArmJoints, d: tuple[float, float, float]) -> None:
     v = np.asarray(d)
     assume(np.linalg.norm(v) > 0.1)

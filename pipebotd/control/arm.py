@@ -403,8 +403,11 @@ class ArmKinematics:
         if n < 1e-12:
             raise ValueError("tool direction must be non-zero")
         local = self.forearm_rotation_0(q1, q2, q3).T @ (d / n)
-        q5 = math.acos(max(-1.0, min(1.0, -float(local[2]))))
-        q4 = math.atan2(float(local[1]), float(local[0])) if math.sin(q5) > 1e-9 else 0.0
+        x, y, z = (float(c) for c in local)
+        across = math.hypot(x, y)
+        # atan2, not acos(−z): acos loses the angle near 0 and π (found by `make fuzz`)
+        q5 = math.atan2(across, -z)
+        q4 = math.atan2(y, x) if across > 0.0 else 0.0  # straight along: any roll does
         return q4, q5
 
 
