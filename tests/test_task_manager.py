@@ -524,7 +524,7 @@ CASES = [
         1,
         (GeofenceBreach("north fence"),),
         Mode.ABORTING,
-        ("Hold", "LandNow", "SetTimer"),
+        ("LandNow", "SetTimer"),  # no Hold: performed concurrently it could land after it
     ),
     Case(
         "geofence rolling",
@@ -576,7 +576,7 @@ CASES = [
         Mode.RUNNING,
         ("Rejected",),
     ),
-    Case("abort flying", 6, (OperatorAbort(),), Mode.ABORTING, ("Hold", "LandNow", "SetTimer")),
+    Case("abort flying", 6, (OperatorAbort(),), Mode.ABORTING, ("LandNow", "SetTimer")),
     Case(
         "abort on the array",
         8,
@@ -868,6 +868,14 @@ def check_invariants(before: MissionState, after: MissionState, out: tuple[Actio
             assert a.epoch == after.epoch and a.timeout_s > 0
     if any(isinstance(a, StartPhase | Arm | Disarm | LandNow) for a in out):
         assert after.mode in ACTIVE_MODES
+    # The runner performs a batch's actions concurrently: a Hold beside a flight-mode
+    # command could reach PX4 after it and cancel it.
+    if any(isinstance(a, Hold) for a in out):
+        assert not any(
+            isinstance(a, LandNow)
+            or (isinstance(a, StartPhase) and a.phase.kind in (K.TAKEOFF, K.FLY, K.LAND))
+            for a in out
+        ), out
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -896,7 +904,6 @@ class Vehicle:
     where: str = "home"
     arm_deployed: bool = False
     pilot: bool = False
-    takeoffs_in_air_skipped: int = 0
     violations: list[str] = field(default_factory=list)
 
     def report(self) -> VehicleReport:
@@ -909,16 +916,12 @@ class Vehicle:
         if isinstance(a, StartPhase):
             p = a.phase
             if p.kind is K.TAKEOFF:
-                if self.arm_deployed:
-                    self.violations.append(f"take-off {p.index} with the arm deployed")
+                if self.airborne or self.arm_deployed:
+                    self.violations.append(
+                        f"take-off {p.index} air={self.airborne} arm={self.arm_deployed}"
+                    )
                 if not self.armed:  # PX4 disarmed by itself meanwhile: it refuses
                     return [PhaseFailed(p.index, a.epoch, "not armed")]
-                if self.airborne:
-                    # Started again after a suspension that outran the reports (the machine's
-                    # own facts said on the ground: check_invariants holds it to them). The
-                    # runner finds the vehicle in the air and commands nothing.
-                    self.takeoffs_in_air_skipped += 1
-                    return [PhaseDone(p.index, a.epoch)]
             elif p.kind in (K.FLY, K.LAND):
                 if not self.airborne:
                     self.violations.append(f"{p.kind} {p.index} on the ground")
@@ -987,6 +990,13 @@ DISTURBANCES = st.sampled_from(
 # Found by CI: the link drops while the return flight's take-off climbs; on its return the
 # machine took off again with the vehicle already in the air.
 @example([(11, "link"), (11, "return"), (15, "link")], "continue", 1, ["resume"])
+# Found by `make fuzz`: the same with the return's landing, which touched down unseen.
+@example(
+    [(10, "pause"), (19, "collision"), (19, "collision"), (19, "collision"), (21, "link")],
+    "continue",
+    1,
+    ["return"],
+)
 def test_closed_loop_every_run_ends_in_a_safe_state(
     disturbances: list[tuple[int, str]], on_fault: str, n_points: int, operator: list[str]
 ) -> None:
@@ -1037,8 +1047,6 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
         for due, ev in list(later):
             if due <= tick:
                 later.remove((due, ev))
-                if isinstance(ev, LinkRestored):  # the runner reports the link back with
-                    ev = LinkRestored(v.armed, v.airborne)  # telemetry sent since
                 inbox.append(ev)
         if not inbox:
             if state.terminal:
@@ -1059,6 +1067,10 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
                 inbox.append(Timeout(timer))
             continue
         ev = inbox.pop(0)
+        if isinstance(ev, LinkRestored):
+            # The runner samples the telemetry sent since the link came back and steps the
+            # machine with it at once (MissionRunner.submit is synchronous).
+            ev = LinkRestored(v.armed, v.airborne)
         new, out = tm.step(state, ev)
         check_invariants(state, new, out)
         state = new

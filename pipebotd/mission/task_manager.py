@@ -870,10 +870,15 @@ def _begin_abort(
 ) -> Result:
     """Land here if flying, stay if landed; disarm. Ends ABORTED (or PILOT if that fails)."""
     program: tuple[Step, ...]
+    stop: tuple[Action, ...]
     if state.facts.airborne:
         program = (Command.LAND_NOW, Command.DISARM)
+        # No Hold before the landing: the runner performs actions concurrently, and a Hold
+        # reaching PX4 after the Land would leave it hovering in HOLD.
+        stop = ()
     else:
         program = (Command.RETRACT_ARM, Command.DISARM) if retract else (Command.DISARM,)
+        stop = _stop_moving(state)
     state = replace(
         state,
         mode=Mode.ABORTING,
@@ -883,7 +888,7 @@ def _begin_abort(
         resume_mode=None,
         hold_reason=None,
     )
-    return _enter_step(state, (*pre, *_stop_moving(state)))
+    return _enter_step(state, (*pre, *stop))
 
 
 def _return_phases(state: MissionState) -> tuple[Phase, ...]:
