@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from pipebotd.config.models import BaseControl, RobotGeometry
@@ -136,6 +136,9 @@ starts = st.builds(
 
 @settings(max_examples=25, deadline=None)
 @given(starts, st.floats(0.2, 1.8))
+# Found by `make fuzz`: backing up 12.5 cm at -14° yaw pushed the offset to 5.4 cm, past
+# the lateral tolerance, and the follower then rocked at the goal for ever.
+@example(BasePose(x_m=1.0, y_m=0.046875, psi_rad=-0.25), 0.875)
 def test_converges_from_varied_starts_without_wind_up(start: BasePose, goal_x: float) -> None:
     # Beyond the lateral tolerance the tricycle needs some run to steer the offset out.
     assume(abs(start.y_m) <= GAINS.lateral_tolerance_m or abs(goal_x - start.x_m) >= 0.4)
@@ -143,11 +146,16 @@ def test_converges_from_varied_starts_without_wind_up(start: BasePose, goal_x: f
     f.set_path([Waypoint(goal_x, 0.0)], array_length_m=2.0, start=start)
     m = model_at(start)
     log = simulate(f, m, 60.0)
-    assert f.state is FollowerState.ARRIVED and f.stop_reason is StopReason.GOAL
+    assert f.state is FollowerState.ARRIVED
     # Within tolerance along the pipes (plus the rollers' run-down after the stop) and
-    # within the lateral tolerance across them.
+    # within the lateral tolerance across them, or said otherwise (the short run could not
+    # steer the offset out) with the offset no worse than the run itself can make it.
     assert abs(m.pose.x_m - goal_x) <= GAINS.goal_tolerance_m + 0.006
-    assert abs(m.pose.y_m) <= GAINS.lateral_tolerance_m
+    if f.stop_reason is StopReason.GOAL:
+        assert abs(m.pose.y_m) <= GAINS.lateral_tolerance_m
+    else:
+        assert f.stop_reason is StopReason.GOAL_OFFSET
+        assert abs(m.pose.y_m) <= abs(start.y_m) + abs(goal_x - start.x_m) * math.sin(0.27)
     for _, cmd, pose, integral in log:
         assert abs(cmd.v_ref_m_s) <= GAINS.v_max_m_s + 1e-12
         assert abs(cmd.gamma_ref_rad) <= GAMMA_MAX + 1e-12
@@ -165,6 +173,15 @@ def test_a_goal_abeam_within_the_lateral_tolerance_counts_as_reached() -> None:
     f.set_path([Waypoint(1.0, 0.0)])
     assert f.step(BasePose(1.0, 0.03, 0.0), DT) == (0.0, 0.0)
     assert f.state is FollowerState.ARRIVED
+
+
+def test_abeam_of_the_goal_beyond_the_lateral_tolerance_stops_rather_than_rocks() -> None:
+    f = WaypointFollower(GAINS)
+    f.set_path([Waypoint(1.0, 0.0)], start=BasePose(0.5, 0.08, 0.0))
+    assert f.step(BasePose(0.9, 0.08, 0.0), DT) != (0.0, 0.0)  # still on the way
+    assert f.state is FollowerState.TRACKING
+    assert f.step(BasePose(0.99, 0.08, 0.0), DT) == (0.0, 0.0)
+    assert f.state is FollowerState.ARRIVED and f.stop_reason is StopReason.GOAL_OFFSET
 
 
 def test_integral_is_bounded_while_the_rollers_are_stuck_and_does_not_overshoot() -> None:

@@ -157,11 +157,20 @@ async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
 
 async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: Path) -> None:
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        async def lossy(p: float) -> None:
+            await control.request(
+                {"cmd": "fault", "device": "rolling-base", "set": {"drop_reply_prob": p}}
+            )
+
         await wait_phase(feed, "roll")
+        # A lossy base link as well: one reply in ten lost, the roll goes on (each DRIVE is
+        # sent again next period); only a board silent past its own timeout fails a roll.
+        await lossy(0.1)
         await asyncio.sleep(1.5)
         await control.request({"cmd": "world", "set": {"prism_blocked": True}})
         await wait_topic(feed, "mission/fault", lambda f: f.kind == "fix_lost")
         await asyncio.sleep(2.0)
+        await lossy(0.0)
         await control.request({"cmd": "world", "set": {"prism_blocked": False}})
 
     async with hil_process(SCENARIO, tmp_path) as (ports, control):
@@ -178,6 +187,7 @@ async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: P
     assert stopped and max(stopped) - min(stopped) < 0.01
     assert run.result.exit_code == 0, run.mission["reason"]
     assert run.mission["success"]
+    assert run.mission["base_commands_unanswered"] > 0
     assert run.complete()
 
 

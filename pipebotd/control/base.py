@@ -18,7 +18,9 @@ It stops at once — and stays stopped until ``set_path`` or ``resume`` — on a
 (no pose, or a fix older than ``fix_timeout_s``), stale yaw telemetry, or the end of
 the array; it stops at the goal within ``goal_tolerance_m`` (Eq. 6), or within it along
 the pipes with the cross-pipe offset under ``lateral_tolerance_m``: a tricycle on pipes
-cannot correct a sideways error in place, and the arm's guide absorbs it (Eq. 10).
+cannot correct a sideways error in place, and the arm's guide absorbs it (Eq. 10). Abeam
+of the goal with a larger offset it stops too (``GOAL_OFFSET``) rather than rock back and
+forth at the goal trying to steer the offset out in place.
 """
 
 from __future__ import annotations
@@ -76,6 +78,8 @@ class FollowerState(StrEnum):
 class StopReason(StrEnum):
     NONE = "none"
     GOAL = "goal"
+    GOAL_OFFSET = "goal_offset"
+    """At the goal along the pipes, further across than ``lateral_tolerance_m``."""
     LOST_FIX = "lost_fix"
     STALE_TELEMETRY = "stale_telemetry"
     END_OF_ARRAY = "end_of_array"
@@ -291,9 +295,9 @@ class WaypointFollower:
             return self.stop(StopReason.END_OF_ARRAY)
 
         wp = self._advance(pose)
-        if wp is None:
+        if wp is None or self._abeam_off_line(pose):
             self.state = FollowerState.ARRIVED
-            self.stop_reason = StopReason.GOAL
+            self.stop_reason = StopReason.GOAL if wp is None else StopReason.GOAL_OFFSET
             self._reset_integral()
             return STOP
         e_p = position_error(wp, pose)
@@ -337,6 +341,18 @@ class WaypointFollower:
             ):
                 return self.stop(StopReason.END_OF_ARRAY)
         return BaseCommand(v_ref, gamma)
+
+    def _abeam_off_line(self, pose: BasePose) -> bool:
+        """At the last waypoint along the pipes but off it across them.
+
+        The tricycle cannot take out a sideways offset where it stands: steering at the
+        point beside it only rocks it back and forth for ever. It stops there; the arm's
+        guide absorbs the offset (Eq. 10), or the inspection says it cannot reach.
+        """
+        if self._index != len(self._path) - 1:
+            return False
+        wp = self._path[-1]
+        return abs(wp.x_m - pose.x_m) <= self.gains.goal_tolerance_m
 
     def _advance(self, pose: BasePose) -> Waypoint | None:
         """The waypoint to steer to, skipping reached/passed intermediate ones."""

@@ -135,10 +135,17 @@ def print_mission_summary(s: dict[str, object]) -> None:
     phases = s.get("phases")
     if isinstance(phases, list):
         for p in phases:
-            print(f"  {p['index'] + 1:>2} {p['name']:<40} {p['state']:<8} {p['duration_s']:7.1f} s")
+            print(
+                f"  {p['index'] + 1:>2} {p['name']:<40} {p['state']:<11} {p['duration_s']:7.1f} s"
+            )
     print(
         f"  flown {s.get('distance_flown_m')} m, rolled {s.get('distance_rolled_m')} m, "
         f"energy {s.get('energy_j')} J, bus drops {s.get('drops')}"
+        + (
+            f", base commands unanswered {s.get('base_commands_unanswered')}"
+            if s.get("base_commands_unanswered")
+            else ""
+        )
     )
     defects = s.get("defects")
     if isinstance(defects, list):

@@ -119,4 +119,6 @@ class RunSummary(Message):
     defects: list[DefectMarked]
     faults: list[Fault]
     drops: int
+    base_commands_unanswered: int = 0
+    """Roll DRIVE commands the board did not acknowledge in time (each resent next period)."""
     duration_s: float

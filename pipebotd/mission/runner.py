@@ -29,7 +29,7 @@ from typing import Any, ClassVar
 
 from drivers.autopilot.client import AutopilotError, AutopilotLink, CommandRejected
 from drivers.autopilot.frames import enu_to_ned, yaw_enu_to_ned
-from drivers.common.errors import DriverError
+from drivers.common.errors import DeviceTimeout, DriverError
 from pipebotd.bus import Bus
 from pipebotd.config.models import PipebotConfig
 from pipebotd.config.scenario import PipeArray, Scenario
@@ -88,6 +88,9 @@ ARRIVAL_TOLERANCE_M = 0.08
 """A fly phase ends this close to its last waypoint (and slower than 0.2 m/s)."""
 PROBE_THRESHOLD = 0.3
 """Probe readings above this (0 = sound surface, 1 = the defect's centre) mark a defect."""
+UNANSWERED_DRIVES_LIMIT = 8
+"""A roll fails after this many DRIVE commands in a row unanswered (0.4 s at 20 Hz; the
+board's own timeout stops the rollers after 0.3 s without commands)."""
 LINK_FRESH_TELEMETRY_S = 2.0
 """After the link returns, how long to wait for armed and landed-state samples sent since
 before reporting it back with the facts as they were last known."""
@@ -214,6 +217,8 @@ class MissionRunner:
         self._faults: list[Fault] = []
         self._defects: list[DefectMarked] = []
         self._odo = Odometry()
+        self.base_commands_unanswered = 0
+        """DRIVE commands the board did not acknowledge in time (each sent again next period)."""
         self._hands_off = False
         self._deployed: InspectionMotions | None = None
         self._last_described = ""
@@ -387,6 +392,7 @@ class MissionRunner:
             defects=list(self._defects),
             faults=list(self._faults),
             drops=self.bus.total_drops,
+            base_commands_unanswered=self.base_commands_unanswered,
             duration_s=round(self._elapsed(), 3),
         )
         self._publish_scene()
@@ -651,7 +657,14 @@ class MissionRunner:
         base = self.dev.base
         await asyncio.wait_for(base.enable(), 1.0)
         period = 1.0 / self.cfg.base_control.rate_hz
+        # A DRIVE the board did not acknowledge in time is sent again next period anyway;
+        # only a board silent for well past its own command timeout (it has stopped the
+        # rollers by then) fails the roll.
+        unanswered_limit = max(
+            UNANSWERED_DRIVES_LIMIT, math.ceil(self.cfg.rolling_base.firmware_timeout_s / period)
+        )
         last = time.monotonic()
+        unanswered = 0
         n = 0
         try:
             while True:
@@ -673,7 +686,18 @@ class MissionRunner:
                 cmd = follower.step(
                     pose, dt, fix_age_s=fix_age, yaw_age_s=att_age, at_array_end=at_end
                 )
-                await asyncio.wait_for(base.command(cmd.v_ref_m_s, cmd.gamma_ref_rad), 1.0)
+                try:
+                    await asyncio.wait_for(base.command(cmd.v_ref_m_s, cmd.gamma_ref_rad), 1.0)
+                    unanswered = 0
+                except (DeviceTimeout, TimeoutError) as exc:
+                    self.base_commands_unanswered += 1
+                    unanswered += 1
+                    log.warning("roll: drive unanswered", error=str(exc), in_a_row=unanswered)
+                    if unanswered >= unanswered_limit:
+                        raise PhaseError(
+                            f"the rolling base left {unanswered} drive commands in a row "
+                            f"unanswered: {exc}"
+                        ) from exc
                 if tel is not None:
                     self._odo.rolled_m += abs(tel.roller_speed_m_s) * dt
                 n += 1
@@ -694,13 +718,25 @@ class MissionRunner:
                         ),
                     )
                 if follower.state is FollowerState.ARRIVED:
+                    if follower.stop_reason is StopReason.GOAL_OFFSET and pose is not None:
+                        goal = follower.path[-1]
+                        log.warning(
+                            "roll: at the goal along the pipes, off it across",
+                            offset_m=round(pose.y_m - goal.y_m, 3),
+                            tolerance_m=self.cfg.base_control.lateral_tolerance_m,
+                        )
+                        self._say(
+                            f"roll: at x_P {pose.x_m:.2f} m, {pose.y_m - goal.y_m:+.3f} m across"
+                            " from the goal: the arm's guide takes up the offset"
+                        )
                     return
                 if (
                     follower.state is FollowerState.STOPPED
                     and follower.stop_reason is StopReason.END_OF_ARRAY
                 ):
                     raise PhaseError(f"the base stopped at the end of {array.name}")
-                await asyncio.sleep(period)
+                # an unanswered command has already waited out its reply timeout
+                await asyncio.sleep(period if unanswered == 0 else 0.0)
         finally:
             with contextlib.suppress(DriverError, TimeoutError):
                 await asyncio.wait_for(base.command(0.0, 0.0), 0.5)
