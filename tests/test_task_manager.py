@@ -905,9 +905,20 @@ class Vehicle:
     arm_deployed: bool = False
     pilot: bool = False
     violations: list[str] = field(default_factory=list)
+    now: int = 0
+    """The harness's tick."""
+    air_changed_at: int = -1000
+    """The tick the vehicle last took off or touched down."""
 
     def report(self) -> VehicleReport:
         return VehicleReport(self.armed, self.airborne)
+
+    def _repeats_the_last_manoeuvre(self, kind: K) -> bool:
+        """Take-off (landing) started again before telemetry could show it had happened:
+        the runner cannot know either; the command reaches PX4 as it finishes that very
+        manoeuvre, and changes nothing."""
+        recent = self.now - self.air_changed_at < TELEMETRY_LAG_TICKS
+        return recent and (self.airborne if kind is K.TAKEOFF else not self.airborne)
 
     def perform(self, a: Action, fail: bool) -> list[Event]:
         out: list[Event] = []
@@ -915,6 +926,12 @@ class Vehicle:
             return out
         if isinstance(a, StartPhase):
             p = a.phase
+            if (
+                p.kind in (K.TAKEOFF, K.LAND)
+                and self.armed
+                and self._repeats_the_last_manoeuvre(p.kind)
+            ):
+                return [PhaseDone(p.index, a.epoch)]
             if p.kind is K.TAKEOFF:
                 if self.airborne or self.arm_deployed:
                     self.violations.append(
@@ -930,10 +947,11 @@ class Vehicle:
             if fail:
                 return [PhaseFailed(p.index, a.epoch, "injected")]
             if p.kind is K.TAKEOFF:
-                self.airborne, self.where = True, "air"
+                self.airborne, self.where, self.air_changed_at = True, "air", self.now
                 out.append(self.report())
             elif p.kind is K.LAND:
                 self.airborne, self.where = False, p.segment.array or "home"
+                self.air_changed_at = self.now
                 out.append(self.report())
             elif p.kind is K.INSPECT:
                 self.arm_deployed = False  # deployed and retrieved
@@ -950,7 +968,7 @@ class Vehicle:
                     self.violations.append("disarm in the air")
                 self.armed = False
             elif isinstance(a, LandNow):
-                self.airborne = False
+                self.airborne, self.air_changed_at = False, self.now
                 self.where = "somewhere" if self.where == "air" else self.where
             else:
                 self.arm_deployed = False
@@ -959,6 +977,9 @@ class Vehicle:
             self.pilot = True
         return out
 
+
+TELEMETRY_LAG_TICKS = 2
+"""Ticks between a change of the vehicle's state and the telemetry showing it."""
 
 DISTURBANCES = st.sampled_from(
     [
@@ -990,7 +1011,9 @@ DISTURBANCES = st.sampled_from(
 # Found by CI: the link drops while the return flight's take-off climbs; on its return the
 # machine took off again with the vehicle already in the air.
 @example([(11, "link"), (11, "return"), (15, "link")], "continue", 1, ["resume"])
-# Found by `make fuzz`: the same with the return's landing, which touched down unseen.
+# Found by `make fuzz`: the same with the return's landing, which touched down unseen;
+# and a fix lost and back while the take-off climbed (before the monitor saw it airborne).
+@example([(11, "offboard"), (12, "fix")], "continue", 1, ["resume"])
 @example(
     [(10, "pause"), (19, "collision"), (19, "collision"), (19, "collision"), (21, "link")],
     "continue",
@@ -1013,7 +1036,11 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
     for tick, what in disturbances:
         by_tick.setdefault(tick, []).append(what)
     ops = iter([*operator, "resume"] * 20)  # an operator who eventually says resume
+    link_up = True
+    reported = last_truth = (v.armed, v.airborne)
+    truth_since = 0
     for tick in range(3000):
+        v.now = tick
         for what in by_tick.pop(tick, []):
             if what == "link":
                 inbox.append(LinkLost())
@@ -1071,21 +1098,34 @@ def test_closed_loop_every_run_ends_in_a_safe_state(
             # The runner samples the telemetry sent since the link came back and steps the
             # machine with it at once (MissionRunner.submit is synchronous).
             ev = LinkRestored(v.armed, v.airborne)
-        new, out = tm.step(state, ev)
-        check_invariants(state, new, out)
-        state = new
-        for a in out:
-            if isinstance(a, SetTimer):
-                timer = a.epoch
-            elif isinstance(a, CancelTimer):
-                timer = None
-            elif isinstance(a, Finish):
-                finish.append(a)
-            elif isinstance(a, Arm | Disarm | LandNow | RetractArm | StartPhase):
-                inbox += v.perform(a, fail_next)
-                fail_next = False
-            elif isinstance(a, Hold | StopRollers | StopArm | HandToPilot | Rejected):
-                v.perform(a, False)
+        batch: list[Event] = [ev]
+        truth = (v.armed, v.airborne)
+        if truth != last_truth:  # changed by the actions performed since the last tick
+            last_truth, truth_since = truth, tick - 1
+        if link_up and truth != reported and tick - truth_since >= TELEMETRY_LAG_TICKS:
+            # The runner's 10 Hz monitor reports a change of the vehicle's state once its
+            # telemetry shows it, ahead of whatever this harness still has queued.
+            batch.insert(0, v.report())
+        for e in batch:
+            if isinstance(e, VehicleReport):
+                reported = (e.armed, e.airborne)
+            elif isinstance(e, LinkLost | LinkRestored):
+                link_up = isinstance(e, LinkRestored)
+            new, out = tm.step(state, e)
+            check_invariants(state, new, out)
+            state = new
+            for a in out:
+                if isinstance(a, SetTimer):
+                    timer = a.epoch
+                elif isinstance(a, CancelTimer):
+                    timer = None
+                elif isinstance(a, Finish):
+                    finish.append(a)
+                elif isinstance(a, Arm | Disarm | LandNow | RetractArm | StartPhase):
+                    inbox += v.perform(a, fail_next)
+                    fail_next = False
+                elif isinstance(a, Hold | StopRollers | StopArm | HandToPilot | Rejected):
+                    v.perform(a, False)
     assert state.terminal, tm.describe(state)
     assert len(finish) == 1
     assert v.violations == []
