@@ -83,6 +83,8 @@ log = get_logger("pipebotd.mission")
 Vec3 = tuple[float, float, float]
 
 FLY_RATE_HZ = 20.0
+FLY_REJOIN_M = 0.25
+"""A fly phase starting further than this from its segment's start flies to it first."""
 MONITOR_HZ = 10.0
 ARRIVAL_TOLERANCE_M = 0.08
 """A fly phase ends this close to its last waypoint (and slower than 0.2 m/s)."""
@@ -581,9 +583,12 @@ class MissionRunner:
     async def _fly(self, phase: tm.Phase) -> None:
         ap = self.dev.autopilot
         est = self._require_estimate()
-        pts = [est.position_e, *phase.segment.waypoints_e[1:]]
-        if phase.return_home or len(pts) < 2:
-            pts = [est.position_e, *phase.segment.waypoints_e]
+        wps = phase.segment.waypoints_e
+        pts = [est.position_e, *wps[1:]]
+        if phase.return_home or len(pts) < 2 or math.dist(est.position_e, wps[0]) > FLY_REJOIN_M:
+            # Away from the segment's start (a take-off held low by a failsafe, say): go
+            # there first rather than cut the corner below the planned path.
+            pts = [est.position_e, *wps]
         follower = PolylineFollower(pts, self.cfg.mission.cruise_speed_m_s)
         yaw = self._yaw_ned(phase)
         ap.set_position_setpoint_ned(*enu_to_ned(est.position_e, self.home_e), yaw)
