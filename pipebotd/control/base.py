@@ -295,9 +295,13 @@ class WaypointFollower:
             return self.stop(StopReason.END_OF_ARRAY)
 
         wp = self._advance(pose)
-        if wp is None or self._abeam_off_line(pose):
+        if wp is None:
+            goal = self._path[-1]
+            within = position_error(goal, pose) <= g.goal_tolerance_m or (
+                abs(goal.y_m - pose.y_m) <= g.lateral_tolerance_m
+            )
             self.state = FollowerState.ARRIVED
-            self.stop_reason = StopReason.GOAL if wp is None else StopReason.GOAL_OFFSET
+            self.stop_reason = StopReason.GOAL if within else StopReason.GOAL_OFFSET
             self._reset_integral()
             return STOP
         e_p = position_error(wp, pose)
@@ -342,18 +346,6 @@ class WaypointFollower:
                 return self.stop(StopReason.END_OF_ARRAY)
         return BaseCommand(v_ref, gamma)
 
-    def _abeam_off_line(self, pose: BasePose) -> bool:
-        """At the last waypoint along the pipes but off it across them.
-
-        The tricycle cannot take out a sideways offset where it stands: steering at the
-        point beside it only rocks it back and forth for ever. It stops there; the arm's
-        guide absorbs the offset (Eq. 10), or the inspection says it cannot reach.
-        """
-        if self._index != len(self._path) - 1:
-            return False
-        wp = self._path[-1]
-        return abs(wp.x_m - pose.x_m) <= self.gains.goal_tolerance_m
-
     def _advance(self, pose: BasePose) -> Waypoint | None:
         """The waypoint to steer to, skipping reached/passed intermediate ones."""
         g = self.gains
@@ -362,11 +354,11 @@ class WaypointFollower:
             last = self._index == len(self._path) - 1
             e_p = position_error(wp, pose)
             if last:
-                along = abs(wp.x_m - pose.x_m)
-                across = abs(wp.y_m - pose.y_m)
-                if e_p <= g.goal_tolerance_m or (
-                    along <= g.goal_tolerance_m and across <= g.lateral_tolerance_m
-                ):
+                # Abeam of the goal is arrival, whatever the offset across: the tricycle
+                # cannot take it out where it stands (steering at the point beside it only
+                # rocks it back and forth); the arm's guide absorbs it (Eq. 10), or the
+                # inspection says it cannot reach. step() tells the two apart.
+                if e_p <= g.goal_tolerance_m or abs(wp.x_m - pose.x_m) <= g.goal_tolerance_m:
                     return None
                 return wp
             passed = False

@@ -29,7 +29,7 @@ from typing import Any, ClassVar
 
 from drivers.autopilot.client import AutopilotError, AutopilotLink, CommandRejected
 from drivers.autopilot.frames import enu_to_ned, yaw_enu_to_ned
-from drivers.common.errors import DeviceTimeout, DriverError
+from drivers.common.errors import DriverError
 from pipebotd.bus import Bus
 from pipebotd.config.models import PipebotConfig
 from pipebotd.config.scenario import PipeArray, Scenario
@@ -694,7 +694,7 @@ class MissionRunner:
                 try:
                     await asyncio.wait_for(base.command(cmd.v_ref_m_s, cmd.gamma_ref_rad), 1.0)
                     unanswered = 0
-                except (DeviceTimeout, TimeoutError) as exc:
+                except TimeoutError as exc:  # the driver's DeviceTimeout is one
                     self.base_commands_unanswered += 1
                     unanswered += 1
                     log.warning("roll: drive unanswered", error=str(exc), in_a_row=unanswered)
