@@ -28,6 +28,7 @@ from typing import Any
 from pipebotd import __version__
 from pipebotd.bus import Bus, Message
 from pipebotd.config import ConfigError, PipebotConfig, Scenario, load_scenario
+from pipebotd.config.loader import resolve_scenario_path
 from pipebotd.config.models import SerialPort
 from pipebotd.log import TEE, get_logger
 from pipebotd.recorder import Recorder
@@ -330,6 +331,21 @@ class Daemon:
         return RunResult(exit_code, rec_path, self.summary)
 
 
+def record_dir_problems(directory: Path) -> list[str]:
+    """Why the recorder could not write into ``directory`` (created if missing), if it cannot."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        return [f"{directory}: recording directory is not a directory"]
+    except OSError as exc:
+        return [f"{directory}: cannot create the recording directory: {exc.strerror or exc}"]
+    if not directory.is_dir():
+        return [f"{directory}: recording directory is not a directory"]
+    if not os.access(directory, os.W_OK | os.X_OK):
+        return [f"{directory}: recording directory is not writable"]
+    return []
+
+
 def run_daemon(
     config: PipebotConfig, options: RunOptions, main_job: MainJob | None = None
 ) -> RunResult:
@@ -337,11 +353,11 @@ def run_daemon(
     problems = [] if options.dry_run else serial_port_problems(config, options.config_path)
     if problems:
         raise ConfigError(problems)
-    scenario_path = config.mission.scenario
-    if not scenario_path.is_absolute() and not scenario_path.exists():
-        candidate = options.config_path.parent.parent / scenario_path
-        if candidate.exists():
-            scenario_path = candidate
+    record_dir = options.record_dir or config.recorder.directory
+    problems = record_dir_problems(record_dir)
+    if problems:
+        raise ConfigError(problems)
+    scenario_path = resolve_scenario_path(config, options.config_path)
     scenario = load_scenario(scenario_path)
 
     async def main() -> RunResult:

@@ -13,8 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from pipebotd.config import ConfigError
-from pipebotd.config.loader import detect_kind, load_model
+from pipebotd.config import ConfigError, PipebotConfig, Scenario
+from pipebotd.config.loader import detect_kind, load_model, resolve_scenario_path
 
 DEFAULT_CONFIG = Path("/etc/pipebotd/pipebotd.toml")
 DRY_RUN_CONFIG = Path("config/dry-run.toml")
@@ -28,13 +28,25 @@ def check_config(files: list[str]) -> int:
     for name in files:
         try:
             kind = detect_kind(name)
-            load_model(name, kind)
+            model = load_model(name, kind)
+            if isinstance(model, PipebotConfig):
+                # A robot config is only as good as the scenario it names.
+                scenario = resolve_scenario_path(model, Path(name))
+                try:
+                    load_model(scenario, Scenario)
+                except ConfigError as exc:
+                    raise ConfigError(
+                        [f"{name}: mission.scenario: {line}" for line in exc.problems]
+                    ) from None
         except ConfigError as exc:
             bad = True
             for line in exc.problems:
                 print(line, file=sys.stderr)
             continue
-        print(f"{name}: ok ({'scenario' if kind.__name__ == 'Scenario' else 'robot config'})")
+        if isinstance(model, PipebotConfig):
+            print(f"{name}: ok (robot config; scenario {scenario}: ok)")
+        else:
+            print(f"{name}: ok (scenario)")
     return 2 if bad else 0
 
 

@@ -77,6 +77,37 @@ CASES = [
         DRY.replace("takeoff_altitude_m = 2.0", "setpoint_rate_hz = 5"),
         ["autopilot.setpoint_rate_hz", "greater than or equal to 20"],
     ),
+    # Strict: no coercion of strings, and every number finite.
+    (
+        "a string for a boolean",
+        DRY.replace("autostart = true", 'autostart = "yes"'),
+        ["mission.autostart", "valid boolean", ":30:"],
+    ),
+    (
+        "a string for a number",
+        DRY.replace("poll_hz = 10.0", 'poll_hz = "10"'),
+        ["total_station.poll_hz", "valid number"],
+    ),
+    (
+        "an infinite timeout",
+        DRY.replace("autostart = true", "autostart = true\nlink_lost_timeout_s = inf"),
+        ["mission.link_lost_timeout_s", "finite number"],
+    ),
+    (
+        "a NaN gain",
+        DRY + "\n[base_control]\nkp = nan\n",
+        ["base_control.kp", "finite number"],
+    ),
+    (
+        "an operator socket path longer than sun_path",
+        DRY.replace('socket = "recordings/operator.sock"', f'socket = "/tmp/{"s" * 120}.sock"'),
+        ["operator.socket", "at most 107 fit", ":36:"],
+    ),
+    (
+        "a robot config naming a scenario that does not exist",
+        DRY.replace("paper-two-arrays.toml", "no-such-site.toml"),
+        ["mission.scenario", "no-such-site.toml: file not found"],
+    ),
 ]
 
 
@@ -86,16 +117,13 @@ def test_bad_config_gives_one_clear_line(
 ) -> None:
     f = tmp_path / "bad.toml"
     f.write_text(text)
-    with pytest.raises(ConfigError) as err:
-        load_config(f)
-    assert len(err.value.problems) == 1, err.value.problems
-    line = err.value.problems[0]
-    assert line.startswith(str(f)), line
-    for frag in fragments:
-        assert frag in line, (frag, line)
     assert pipebotd_main(["check-config", str(f)]) == 2
     out = capsys.readouterr()
-    assert "Traceback" not in out.err and out.err.strip() == line
+    assert "Traceback" not in out.err
+    line = out.err.strip()
+    assert "\n" not in line and line.startswith(str(f)), line
+    for frag in fragments:
+        assert frag in line, (frag, line)
 
 
 def test_missing_file(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -133,6 +161,18 @@ SCENARIO_CASES = [
         "defect on a pipe that does not exist",
         SCENARIO.replace("pipe = 1", "pipe = 7"),
         "has 3 pipes",
+    ),
+    (
+        "infinite workspace",
+        SCENARIO.replace(
+            "workspace_max_e = [10.0, 10.0, 5.0]", "workspace_max_e = [inf, 10.0, 5.0]"
+        ),
+        "workspace_max_e.0: Input should be a finite number",
+    ),
+    (
+        "a no-fly box with a NaN corner",
+        SCENARIO + '\n[[no_fly]]\nname = "n"\nmin_e = [nan, 0.0, 0.0]\nmax_e = [1.0, 1.0, 1.0]\n',
+        "no_fly.0.min_e.0: Input should be a finite number",
     ),
 ]
 
@@ -183,3 +223,22 @@ def test_cli_exit_status_and_no_traceback(tmp_path: Path) -> None:
     assert proc.stderr.strip().endswith(
         "recorder.flush_every: unknown key (not a setting of this section)"
     )
+
+
+@pytest.mark.parametrize("kind", ["a file", "under /proc"])
+def test_unusable_record_dir_is_one_line_and_exit_2(
+    tmp_path: Path, kind: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    if kind == "a file":
+        target = tmp_path / "recordings"
+        target.write_text("not a directory")
+        expect = "recording directory is not a directory"
+    else:
+        target = Path("/proc/pipebotd-recordings")
+        expect = "cannot create the recording directory"
+    cfg = ROOT / "config" / "dry-run.toml"
+    rc = pipebotd_main(["--dry-run", "--config", str(cfg), "--record-dir", str(target)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert "Traceback" not in err and "\n" not in err
+    assert err == f"{target}: {expect}" or err.startswith(f"{target}: {expect}"), err

@@ -105,6 +105,17 @@ def load_scenario(path: Path | str) -> Scenario:
     return load_model(path, Scenario)
 
 
+def resolve_scenario_path(config: PipebotConfig, config_path: Path) -> Path:
+    """The scenario a robot config names: as written, or relative to the config's checkout
+    (``config/dry-run.toml`` names ``config/scenarios/…``, found from any working directory)."""
+    path = config.mission.scenario
+    if not path.is_absolute() and not path.exists():
+        candidate = config_path.parent.parent / path
+        if candidate.exists():
+            return candidate
+    return path
+
+
 def detect_kind(path: Path | str) -> type[BaseModel]:
     """A scenario file has ``arrays``; a robot config does not."""
     data, _ = read_toml(Path(path))

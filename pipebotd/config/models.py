@@ -8,10 +8,15 @@ silently ignored setting. Ports are pyserial URLs; in a dry-run they are written
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+# Paths and pairs are written as TOML strings and arrays: the only conversions allowed.
+FilePath = Annotated[Path, Field(strict=False)]
+Pair = Annotated[tuple[float, float], Field(strict=False)]
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -34,7 +39,9 @@ Baud = Literal[
 
 
 class Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Strict: no coercion (``autostart = "yes"`` is an error, not true), finite numbers only."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class SerialPort(Section):
@@ -218,7 +225,7 @@ class ArmControl(Section):
     """
     guide_travel_m: Positive = 0.56
     """Total travel of d0, centred on zero."""
-    joint_limits_deg: dict[str, tuple[float, float]] = _DEFAULT_JOINT_LIMITS_DEG
+    joint_limits_deg: dict[str, Pair] = _DEFAULT_JOINT_LIMITS_DEG
     max_speed_deg_s: dict[str, float] = {
         "shoulder_pitch": 360.0,
         "shoulder_yaw": 360.0,
@@ -261,7 +268,7 @@ class ArmControl(Section):
 
 
 class Mission(Section):
-    scenario: Path = Path("config/scenarios/paper-two-arrays.toml")
+    scenario: FilePath = Path("config/scenarios/paper-two-arrays.toml")
     autostart: bool = False
     """Start once the devices are ready (the dry-run); on the robot wait for `pipebotctl start`."""
     planner_mode: Literal["exact", "pphr"] = "exact"
@@ -290,7 +297,7 @@ class Mission(Section):
 
 
 class Recorder(Section):
-    directory: Path = Path("/var/lib/pipebotd/recordings")
+    directory: FilePath = Path("/var/lib/pipebotd/recordings")
     chunk_size_bytes: Annotated[int, Field(ge=4096)] = 1 << 20
     flush_interval_s: Annotated[float, Field(gt=0, le=1.0)] = 0.5
     """A chunk is closed at least this often, so a SIGKILL loses at most about a second."""
@@ -305,9 +312,17 @@ class Logging(Section):
 
 
 class Operator(Section):
-    socket: Path = Path("/run/pipebotd/operator.sock")
+    socket: FilePath = Path("/run/pipebotd/operator.sock")
     group: str | None = "pipebot"
-    mode: int = 0o660
+    mode: Annotated[int, Field(ge=0, le=0o777)] = 0o660
+
+    @field_validator("socket")
+    @classmethod
+    def _fits_sun_path(cls, v: Path) -> Path:
+        # AF_UNIX addresses hold 108 bytes with the terminating NUL (sockaddr_un.sun_path).
+        if len(os.fsencode(v)) > 107:
+            raise ValueError(f"socket path is {len(os.fsencode(v))} bytes; at most 107 fit")
+        return v
 
 
 class Watchdog(Section):
