@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import ctypes.util
+import grp
+import os
 import re
 import shutil
 import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -184,3 +188,70 @@ def test_udev_rules_give_each_device_a_stable_link() -> None:
     text = RULES.read_text()
     for placeholder in links.values():
         assert text.count(placeholder) >= 2, f"{placeholder} is not documented in the header"
+
+
+SECCOMP = ctypes.util.find_library("seccomp")
+
+
+@needs_analyze
+@pytest.mark.skipif(SECCOMP is None, reason="libseccomp is not installed")
+def test_the_daemon_flies_under_the_units_own_syscall_filter(tmp_path: Path) -> None:
+    """The whole compact mission, daemon and emulators, under the unit's SystemCallFilter.
+
+    The operator socket's group is set (to this process's group, as the unit's Group= makes
+    it on the robot), the case that once chowned the socket and died with EPERM at start.
+    """
+    group = grp.getgrgid(os.getegid()).gr_name
+    dry = (ROOT / "config" / "dry-run.toml").read_text()
+    cfg = tmp_path / "dry-run.toml"
+    cfg.write_text(
+        dry.replace(
+            'scenario = "config/scenarios/paper-two-arrays.toml"',
+            f'scenario = "{ROOT / "config" / "scenarios" / "compact-one-array.toml"}"',
+        )
+        .replace('socket = "recordings/operator.sock"', f'socket = "{tmp_path / "op.sock"}"')
+        .replace('group = ""', f'group = "{group}"')
+    )
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tests" / "seccomp_exec.py"),
+            str(UNIT),
+            "--",
+            sys.executable,
+            "-m",
+            "pipebotd.cli",
+            "--dry-run",
+            "--config",
+            str(cfg),
+            "--record-dir",
+            str(tmp_path / "rec"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert "system calls allowed, the rest EPERM" in proc.stderr
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "mission SUCCESS" in proc.stdout, proc.stdout[-3000:]
+    assert "PermissionError" not in proc.stderr
+
+
+def test_the_filter_emulation_refuses_what_the_unit_forbids(tmp_path: Path) -> None:
+    """The emulation is not a no-op: chown (``~@privileged``) fails under it, EPERM."""
+    if ANALYZE is None or SECCOMP is None:
+        pytest.skip("systemd-analyze or libseccomp is not installed")
+    target = tmp_path / "f"
+    target.write_text("")
+    code = "import os, sys; os.chown(sys.argv[1], -1, os.getegid())"
+    proc = subprocess.run(
+        [
+            *(sys.executable, str(ROOT / "tests" / "seccomp_exec.py"), str(UNIT), "--"),
+            *(sys.executable, "-c", code, str(target)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode != 0 and "PermissionError" in proc.stderr, proc.stderr

@@ -150,7 +150,9 @@ class OperatorServer:
             self._serve_client, path=str(self.path), limit=MAX_LINE_BYTES
         )
         try:
-            if gid >= 0:
+            # Under the unit (Group=pipebot, RuntimeDirectory=) the socket is born with the
+            # service's group: no chown, which its SystemCallFilter (~@privileged) forbids.
+            if gid >= 0 and os.stat(self.path).st_gid != gid:
                 os.chown(self.path, -1, gid)
             os.chmod(self.path, self.mode)
         except OSError:
