@@ -7,12 +7,15 @@ autopilot on UDP. A JSON map of device name → port is written to
 
     {"cmd": "ping"}                                        → {"ok": true}
     {"cmd": "state"}                                       → {"ok": true, "world": {...}}
+    {"cmd": "switches"}                                    → {"ok": true, "switches": {...}}
     {"cmd": "fault", "device": "herkulex", "set": {...}}   → {"ok": true, "faults": {...}}
     {"cmd": "unplug", "device": "herkulex"}  / "replug"
     {"cmd": "world", "set": {"prism_blocked": true}}
     {"cmd": "block_joint", "joint": "elbow", "blocked": true}
 
-It runs until SIGTERM or SIGINT, then closes every port and exits 0.
+It runs until SIGTERM or SIGINT, then closes every port and exits 0. The verbs
+``pipebot-hil switches|fault|unplug|world`` are its command-line client
+(:mod:`pipebotd.hil.inject`).
 """
 
 from __future__ import annotations
@@ -127,6 +130,13 @@ class HilServer:
             faults = d.emulator.faults if isinstance(d, PtyDevice) else d.faults
             faults.update(dict(req.get("set", {})))
             return {"ok": True, "faults": faults.as_dict()}
+        if cmd == "switches":
+            out: dict[str, Any] = {}
+            for d in self.devices:
+                faults = d.emulator.faults if isinstance(d, PtyDevice) else d.faults
+                out[d.name] = faults.as_dict()
+            out["world"] = {"prism_blocked": self.world.prism_blocked}
+            return {"ok": True, "switches": out}
         if cmd in ("unplug", "replug"):
             name = str(req["device"])
             if name not in self.ports:
@@ -230,6 +240,11 @@ async def _serve(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("switches", "fault", "unplug", "world"):
+        from pipebotd.hil import inject  # the client side (it imports this module)
+
+        return inject.main(argv)
     p = argparse.ArgumentParser(prog="pipebot-hil", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", required=True, type=Path, help="scenario TOML (the site)")
     p.add_argument("--ports-json", required=True, type=Path, help="where to write the port map")

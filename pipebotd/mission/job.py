@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pipebotd.devices import Devices
@@ -48,6 +49,13 @@ async def mission_job(daemon: Daemon) -> int:
         f"flown {plan.distance_flown_m:.2f} m, rolled {plan.distance_rolled_m:.2f} m, "
         f"energy {plan.energy_j:.0f} J (planned in {plan.planning_time_s:.2f} s)"
     )
+    if "control" in daemon.hil_ports:
+        hil = Path(sys.executable).with_name("pipebot-hil")
+        exe = hil if hil.exists() else "pipebot-hil"
+        ctl = f"{exe} fault --control {daemon.hil_ports['control']}"
+        console(
+            f"inject a fault: {ctl} DEVICE KEY=VALUE [--for S]  (verbs: switches, unplug, world)"
+        )
     devices = Devices.from_config(cfg, daemon.bus.publish, list(daemon.scenario.total_station_e))
     try:
         runner = MissionRunner(
