@@ -155,9 +155,12 @@ class OperatorServer:
             if gid >= 0 and os.stat(self.path).st_gid != gid:
                 os.chown(self.path, -1, gid)
             os.chmod(self.path, self.mode)
-        except OSError:
+        except OSError as exc:
             await self.close()
-            raise
+            raise OperatorError(
+                f"cannot set {self.path} to group {self.group!r}, mode {oct(self.mode)}: "
+                f"{exc.strerror}"
+            ) from exc
         log.info(
             "operator socket listening", path=str(self.path), group=self.group, mode=oct(self.mode)
         )
