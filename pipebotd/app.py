@@ -31,7 +31,7 @@ from pipebotd.config import ConfigError, PipebotConfig, Scenario, load_scenario
 from pipebotd.config.loader import resolve_scenario_path
 from pipebotd.config.models import SerialPort
 from pipebotd.log import TEE, get_logger
-from pipebotd.recorder import Recorder
+from pipebotd.recorder import Recorder, RecorderError
 from pipebotd.scene import site_frames, site_scene
 
 log = get_logger("pipebotd.app")
@@ -64,6 +64,15 @@ class RunOptions:
     """Give up after this long (tests): the run ends with exit status 1."""
     hil_ports: dict[str, str] | None = None
     """Use an already running HIL (tests) instead of starting one."""
+
+
+EXIT_OK = 0
+EXIT_MISSION_FAILED = 1
+EXIT_CANNOT_START = 2
+"""A config, scenario, port or recording directory that does not allow a run: one line why."""
+EXIT_RECORDING_INCOMPLETE = 3
+"""The run ended well, but its recording stopped early (full disk, write error): the unit's
+RestartPreventExitStatus keeps systemd from starting a finished mission again."""
 
 
 @dataclass
@@ -190,6 +199,8 @@ class Daemon:
         self.absent_devices: list[str] = []
         self.lag_samples_ms: list[float] = []
         self.summary: dict[str, Any] = {}
+        self.recording_alarm: str | None = None
+        """Why the recording stopped before the run did (None: it is complete)."""
 
     # -- recording ---------------------------------------------------------------
     def _metadata(self) -> tuple[dict[str, str], list[tuple[str, bytes, str]]]:
@@ -217,17 +228,20 @@ class Daemon:
         meta, attachments = self._metadata()
         loop = asyncio.get_running_loop()
 
-        def alarm(reason: str) -> None:
-            loop.call_soon_threadsafe(
-                self.bus.publish,
-                "recorder/alarm",
-                DaemonStatus(state="recorder_stopped", detail=reason),
-            )
+        def alarm(reason: str) -> None:  # on the recorder's thread
+            loop.call_soon_threadsafe(self._recording_stopped, reason)
 
         self.recorder = Recorder(rec_cfg, metadata=meta, attachments=attachments, on_alarm=alarm)
         path = self.recorder.start()
         self.bus.add_listener(self.recorder.listener)
         return path
+
+    def _recording_stopped(self, reason: str) -> None:
+        """The recording failed mid-run: the robot flies on, everyone is told."""
+        self.recording_alarm = reason
+        self.bus.publish("recorder/alarm", DaemonStatus(state="recorder_stopped", detail=reason))
+        log.error("recording stopped; the mission goes on", reason=reason)
+        print(f"pipebotd: RECORDING STOPPED: {reason} (the mission goes on)", file=sys.stderr)
 
     # -- background tasks ----------------------------------------------------------
     async def _loop_lag_monitor(self, hz: float = 50.0) -> None:
@@ -272,7 +286,11 @@ class Daemon:
     async def run(self, main_job: MainJob | None = None) -> RunResult:
         loop = asyncio.get_running_loop()
         TEE.attach(self.bus, loop)
-        rec_path = self._start_recorder()
+        try:
+            rec_path = self._start_recorder()
+        except RecorderError:
+            TEE.attach(None)
+            raise
         exit_code = 1
         tmp: tempfile.TemporaryDirectory[str] | None = None
         try:
@@ -320,6 +338,12 @@ class Daemon:
             stats = await asyncio.to_thread(recorder.stop)
             self.summary["recording"] = stats.files
             self.summary["recorder_dropped"] = stats.dropped
+            if stats.stopped_reason is not None:
+                self.recording_alarm = self.recording_alarm or stats.stopped_reason
+            if self.recording_alarm is not None:
+                self.summary["recording_incomplete"] = self.recording_alarm
+                if exit_code == 0:
+                    exit_code = EXIT_RECORDING_INCOMPLETE
             self.summary["bus_drops"] = self.bus.total_drops
             if self.lag_samples_ms:
                 s = sorted(self.lag_samples_ms)

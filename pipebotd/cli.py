@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pipebotd.config import ConfigError, PipebotConfig, Scenario
 from pipebotd.config.loader import detect_kind, load_model, resolve_scenario_path
+from pipebotd.recorder import RecorderError
 
 DEFAULT_CONFIG = Path("/etc/pipebotd/pipebotd.toml")
 DRY_RUN_CONFIG = Path("config/dry-run.toml")
@@ -114,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         for line in exc.problems:
             print(line, file=sys.stderr)
+        return 2
+    except RecorderError as exc:  # no mission without its recording
+        print(f"pipebotd: {exc}", file=sys.stderr)
         return 2
     summary = {"exit_code": result.exit_code, "recording": str(result.recording), **result.summary}
     if args.summary_json:

@@ -6,12 +6,21 @@ message type gets a JSON-schema channel generated from its pydantic model or
 dataclass; Foxglove well-known types are registered under their Foxglove names.
 A chunk is closed at least every ``flush_interval_s`` (≤ 1 s), so a killed
 daemon loses at most about a second: ``pipebot-log recover`` salvages the
-completed chunks of such a file. Files rotate by size, and the recorder stops
-cleanly (file finished, alarm raised) when free disk space runs low.
+completed chunks of such a file. Files rotate by size.
+
+A recording that cannot start (directory unusable, free space already below
+``min_free_bytes``) raises :class:`RecorderError` from :meth:`Recorder.start`: the
+mission does not start. A recording that fails later — free space falls below
+``min_free_bytes``, or a write fails (ENOSPC, EIO) — stops: what was written is
+finished if it can be (else ``pipebot-log recover`` salvages it), the reason goes
+to ``on_alarm`` and :attr:`RecorderStats.stopped_reason`, and every message after
+it is counted in ``dropped``. The robot flies on: a recording failure is not a
+flight failure, and the recorder thread never takes the daemon down with it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import shutil
@@ -86,6 +95,10 @@ class RecorderStats:
 _STOP = object()
 
 
+class RecorderError(Exception):
+    """The recording cannot start; the message is one line for the operator."""
+
+
 class Recorder:
     """One MCAP file per run (plus rotated parts), written by a thread off the event loop."""
 
@@ -117,12 +130,26 @@ class Recorder:
         self._part = 0
         self._recording = False
         self.path: Path | None = None
-        self._error: BaseException | None = None
+        self._stop_seen = False
 
     # -- called on the event loop -------------------------------------------
     def start(self) -> Path:
-        self.config.directory.mkdir(parents=True, exist_ok=True)
-        self._open_part()
+        directory = self.config.directory
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            free = shutil.disk_usage(directory).free
+        except OSError as exc:
+            raise RecorderError(f"cannot record into {directory}: {exc.strerror or exc}") from exc
+        if free < self.config.min_free_bytes:
+            raise RecorderError(
+                f"cannot record into {directory}: {_mib(free)} free, below "
+                f"recorder.min_free_bytes ({_mib(self.config.min_free_bytes)})"
+            )
+        try:
+            self._open_part()
+        except OSError as exc:
+            self._close_quietly()
+            raise RecorderError(f"cannot record into {directory}: {exc.strerror or exc}") from exc
         self._recording = True
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -132,6 +159,8 @@ class Recorder:
     def listener(self, env: Envelope) -> None:
         """The bus listener: never blocks; a full queue drops and counts."""
         if not self._recording:
+            if self.stats.stopped_reason is not None:
+                self.stats.dropped += 1  # lost to a recording that stopped
             return
         if len(self._queue) >= self._queue_size:
             self.stats.dropped += 1
@@ -147,9 +176,11 @@ class Recorder:
         self._queue.append(_STOP)
         self._wake.set()
         self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            self.stats.stopped_reason = self.stats.stopped_reason or (
+                f"the writer did not finish within {timeout_s:g} s"
+            )
         self._thread = None
-        if self._error is not None:
-            raise RuntimeError(f"recorder thread failed: {self._error!r}") from self._error
         return self.stats
 
     # -- writer thread --------------------------------------------------------
@@ -210,10 +241,37 @@ class Recorder:
     def _run(self) -> None:
         try:
             self._loop()
-        except BaseException as exc:  # reported by stop()
-            self._error = exc
-        finally:
             self._finish_part()
+        except Exception as exc:  # a write failed (ENOSPC, EIO…), or a bug: stop, say why
+            self._close_quietly()
+            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc)
+            self._stop_recording(f"write failed: {why}: recording stopped")
+            self._discard_until_stop()
+
+    def _stop_recording(self, reason: str) -> None:
+        self.stats.stopped_reason = self.stats.stopped_reason or reason
+        self._recording = False
+        self.on_alarm(reason)
+
+    def _discard_until_stop(self) -> None:
+        """After a failure: count what is still queued as dropped, until stop()."""
+        q = self._queue
+        while not self._stop_seen:
+            while q:
+                if q.popleft() is _STOP:
+                    self._stop_seen = True
+                    return
+                self.stats.dropped += 1
+            self._wake.wait(0.1)
+            self._wake.clear()
+
+    def _close_quietly(self) -> None:
+        """Close the file without finishing it (the disk refused): recover salvages it."""
+        self._writer = None
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
 
     def _loop(self) -> None:
         interval = self.config.flush_interval_s
@@ -226,6 +284,7 @@ class Recorder:
             for _ in range(min(len(q), 20_000)):
                 item = q.popleft()
                 if item is _STOP:
+                    self._stop_seen = True
                     return
                 if self._writer is not None:
                     self._write(item)
@@ -241,11 +300,14 @@ class Recorder:
                 last_disk = now
                 free = shutil.disk_usage(self.config.directory).free
                 if free < self.config.min_free_bytes:
-                    reason = (
-                        f"free disk space {free >> 20} MiB is below "
-                        f"{self.config.min_free_bytes >> 20} MiB: recording stopped"
-                    )
-                    self.stats.stopped_reason = reason
                     self._finish_part()
-                    self._recording = False
-                    self.on_alarm(reason)
+                    self._stop_recording(
+                        f"free disk space {_mib(free)} is below recorder.min_free_bytes "
+                        f"({_mib(self.config.min_free_bytes)}): recording stopped"
+                    )
+                    self._discard_until_stop()
+                    return
+
+
+def _mib(n: int) -> str:
+    return f"{n / (1 << 20):.1f} MiB"

@@ -2,24 +2,28 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import jsonschema
+import pytest
 from mcap.reader import make_reader
 from pipebot_log.recover import recover
 
 from drivers.common.sink import RawFrame
-from pipebotd.bus import Bus, Message
+from pipebotd.bus import Bus, Envelope, Message
 from pipebotd.config.models import Recorder as RecorderConfig
 from pipebotd.foxglove import Log, LogLevel, Time
-from pipebotd.recorder import Recorder
+from pipebotd.recorder import Recorder, RecorderError
 from pipebotd.scene import site_frames, site_scene
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,6 +33,10 @@ class BaseState(Message):
     speed_m_s: float
     steering_rad: float
     note: str = ""
+
+
+class Blob(Message):
+    hex: str
 
 
 @dataclass(frozen=True)
@@ -115,18 +123,83 @@ def test_rotation_by_size(tmp_path: Path) -> None:
 
 def test_disk_guard_stops_cleanly_and_raises_an_alarm(tmp_path: Path) -> None:
     alarms: list[str] = []
-    cfg = RecorderConfig(directory=tmp_path, min_free_bytes=1 << 60, flush_interval_s=0.1)
+    cfg = RecorderConfig(directory=tmp_path, min_free_bytes=0, flush_interval_s=0.1)
     rec = Recorder(cfg, on_alarm=alarms.append)
     path = rec.start()
     bus = Bus()
     bus.add_listener(rec.listener)
+    bus.publish("s", BaseState(speed_m_s=0.1, steering_rad=0))
+    # The disk fills up mid-run: free space is now below what the config asks for.
+    rec.config = cfg.model_copy(update={"min_free_bytes": 1 << 60})
     deadline = time.monotonic() + 5
     while not alarms and time.monotonic() < deadline:
         bus.publish("s", BaseState(speed_m_s=0.1, steering_rad=0))
         time.sleep(0.01)
-    rec.stop()
-    assert alarms and "recording stopped" in alarms[0]
-    read_all(path)  # finished, readable
+    for _ in range(5):
+        bus.publish("s", BaseState(speed_m_s=0.1, steering_rad=0))
+    stats = rec.stop()
+    assert alarms and "recording stopped" in alarms[0] and "min_free_bytes" in alarms[0]
+    assert stats.stopped_reason == alarms[0]
+    assert stats.dropped >= 5  # what came after is counted, not silently lost
+    assert len(read_all(path)[1]) == stats.written  # finished, readable, all that was written
+
+
+def test_a_recording_that_cannot_start_says_why_in_one_line(tmp_path: Path) -> None:
+    cfg = RecorderConfig(directory=tmp_path, min_free_bytes=1 << 60)
+    with pytest.raises(RecorderError) as err:
+        Recorder(cfg).start()
+    assert "below recorder.min_free_bytes" in str(err.value) and "\n" not in str(err.value)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(RecorderError, match="cannot record into"):
+        Recorder(RecorderConfig(directory=tmp_path / "file" / "sub")).start()
+
+
+@contextlib.contextmanager
+def small_tmpfs(where: Path, size: str) -> Iterator[Path]:
+    """A real filesystem of ``size`` (root only): the disk that fills up."""
+    where.mkdir()
+    proc = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def test_a_disk_that_fills_mid_run_stops_the_recording_not_the_daemon(tmp_path: Path) -> None:
+    """min_free_bytes = 0 on a 3 MiB tmpfs: a write fails with ENOSPC. The recorder says so,
+    counts what it could not write, keeps its thread alive and stop() returns."""
+    with small_tmpfs(tmp_path / "small", "3m") as disk:
+        alarms: list[str] = []
+        cfg = RecorderConfig(directory=disk, min_free_bytes=0, chunk_size_bytes=4096)
+        rec = Recorder(cfg, on_alarm=alarms.append)
+        path = rec.start()
+        rng = random.Random(1)
+        deadline = time.monotonic() + 30
+        while not alarms and time.monotonic() < deadline:
+            # incompressible payloads fill the disk fast
+            rec.listener(Envelope("blob", Blob(hex=rng.randbytes(2048).hex()), time.time_ns(), 1))
+            if rec.stats.queued % 200 == 0:
+                time.sleep(0.001)
+        stats = rec.stop()
+        assert alarms, "the full disk was never noticed"
+        assert "No space left on device" in alarms[0] and "recording stopped" in alarms[0]
+        assert stats.stopped_reason == alarms[0]
+        assert stats.dropped > 0 and stats.written > 0
+        assert path.stat().st_size > 1 << 20  # what was written is still there
+
+
+def test_the_default_guard_refuses_a_small_disk_at_start(tmp_path: Path) -> None:
+    """The reviewer's 3 MiB tmpfs with the default min_free_bytes: no mission, one line."""
+    with small_tmpfs(tmp_path / "small", "3m") as disk:
+        with pytest.raises(RecorderError) as err:
+            Recorder(RecorderConfig(directory=disk)).start()
+        assert f"cannot record into {disk}: 3.0 MiB free" in str(err.value)
 
 
 def test_bus_drops_counted_when_recorder_queue_is_full(tmp_path: Path) -> None:
@@ -152,7 +225,7 @@ import sys, time
 from pathlib import Path
 from pipebotd.bus import Bus
 from pipebotd.config.models import Recorder as C
-from pipebotd.recorder import Recorder
+from pipebotd.recorder import Recorder, RecorderError
 from tests.test_recorder import BaseState
 rec = Recorder(C(directory=Path(sys.argv[1]), flush_interval_s=0.5), name="killed")
 print(rec.start(), flush=True)
