@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,6 +67,14 @@ class Chain:
     port: PtyPort
     bus: HerkulexBus
     rec: Recorder
+
+
+async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
+    """Poll ``cond`` until true (the shared wait helper of issue 18 will replace this)."""
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while not cond():
+        assert asyncio.get_running_loop().time() < deadline, "condition not met in time"
+        await asyncio.sleep(0.005)
 
 
 async def physics(world: World, period_s: float = 0.005) -> None:
@@ -292,35 +300,66 @@ async def test_dropped_replies_time_out_after_retries(
     async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=2) as c:
         c.emulator.faults.update({"drop_reply_prob": 1.0})
         seen = c.emulator.requests_seen
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
         with pytest.raises(HerkulexTimeout):
             await c.bus.read_position(1)
-        assert c.emulator.requests_seen - seen == 3  # 1 + 2 retries
-        assert c.rec.events("chain_silent")
+        took = loop.time() - t0
+        # retried until the one rule holds: >= 3 misses spanning >= 0.3 s, within the budget
+        sent = c.emulator.requests_seen - seen
+        assert 3 <= sent <= c.bus.txn.max_attempts(True)
+        assert c.bus.silent and c.rec.events("link_silent")
+        assert c.bus.txn.rule.span_s <= took <= c.bus.worst_case_s() + 0.05
+        # while silent, a request is one probe
+        seen = c.emulator.requests_seen
+        with pytest.raises(HerkulexTimeout):
+            await c.bus.read_position(1)
+        assert c.emulator.requests_seen - seen == 1
         # a non-idempotent request (I_JOG under ACK policy 2) is not retried
         c.emulator.faults.update({"drop_reply_prob": 0.0})
+        seen = c.emulator.requests_seen
         await c.bus.set_ack_policy(1, AckPolicy.ALWAYS)
         c.emulator.faults.update({"drop_reply_prob": 1.0})
-        await asyncio.sleep(0.02)  # the policy write (no ACK) reaches the servo
+        await wait_for(lambda: c.emulator.requests_seen == seen + 1)  # the write (no ACK) is in
         seen = c.emulator.requests_seen
         with pytest.raises(HerkulexTimeout):
             await c.bus.request(IJog((IJogEntry(1, 520, JogFlag.GREEN, 10),), 1))
         assert c.emulator.requests_seen - seen == 1
         c.emulator.faults.update({"drop_reply_prob": 0.0})
         assert await c.bus.read_position(2) == 512
+        assert not c.bus.silent and c.rec.events("link_resumed")
 
 
-async def test_delayed_reply_times_out_and_late_reply_is_logged(
+async def test_late_replies_are_dropped_and_counted_until_the_chain_is_silent(
     hil_dir: Path, paper_scenario: Scenario
 ) -> None:
+    """Every reply later than the timeout: each is recognised as late during the drain
+    (never taken for the retry's answer), and only sustained lateness is a silent chain."""
     async with chain(hil_dir, paper_scenario, timeout_s=0.03, retries=0) as c:
         c.emulator.faults.update({"delay_s": 0.06})
         with pytest.raises(HerkulexTimeout):
             await c.bus.read_status(1)
-        await asyncio.sleep(0.08)
-        assert c.bus.late_replies == 1
-        assert c.rec.events("unexpected_reply")
+        assert c.bus.silent
+        await wait_for(lambda: c.bus.late_replies == c.bus.timeouts)
+        assert c.rec.events("late_reply")
         c.emulator.faults.update({"delay_s": 0.0})
         assert (await c.bus.read_status(1)).servo_id == 1
+        assert c.bus.late_replies == c.bus.timeouts
+
+
+async def test_one_late_reply_is_dropped_and_the_retry_answered(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    """One reply 70 ms late (timeout 50 ms): one miss, the late reply dropped during the
+    drain, the retry answered; no fault, no silent chain."""
+    async with chain(hil_dir, paper_scenario) as c:
+        c.emulator.faults.update({"late_next": 1, "late_s": 0.07})
+        assert await c.bus.read_position(1) == 512
+        assert c.bus.timeouts == 1 and c.bus.late_replies == 1 and c.bus.retries_done == 1
+        assert not c.bus.silent and not c.rec.events("link_silent")
+        # the line is clean afterwards: the next reads get their own answers
+        assert await c.bus.read_positions((1, 2, 3)) == {1: 512, 2: 512, 3: 512}
+        assert c.bus.late_replies == 1
 
 
 async def test_silent_chain_times_out(hil_dir: Path, paper_scenario: Scenario) -> None:
@@ -328,7 +367,8 @@ async def test_silent_chain_times_out(hil_dir: Path, paper_scenario: Scenario) -
         c.emulator.faults.update({"silent": True})
         with pytest.raises(HerkulexTimeout):
             await c.bus.read_status(3)
-        assert c.bus.timeouts == 2
+        assert 3 <= c.bus.timeouts <= c.bus.txn.max_attempts(True)
+        assert c.bus.silent
 
 
 async def test_unplug_fails_pending_and_replug_reconnects(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +57,14 @@ class Recorder:
 
     def events(self, kind: str) -> list[DeviceEvent]:
         return [m for _, m in self.messages if isinstance(m, DeviceEvent) and m.kind == kind]
+
+
+async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
+    """Poll ``cond`` until true (the shared wait helper of issue 18 will replace this)."""
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while not cond():
+        assert asyncio.get_running_loop().time() < deadline, "condition not met in time"
+        await asyncio.sleep(0.005)
 
 
 async def physics(world: World, period_s: float = 0.005) -> None:
@@ -279,15 +287,34 @@ async def test_dropped_and_late_replies(hil_dir: Path, paper_scenario: Scenario)
         c.emulator.faults.update({"drop_reply_prob": 1.0})
         with pytest.raises(MicroServoTimeout):
             await c.bus.read_state(1)
-        assert c.emulator.requests_seen == 3
-        # a late reply to attempt 1 arrives during attempt 2: its seq tells them apart
-        c.emulator.faults.update({"drop_reply_prob": 0.0, "delay_s": 0.04})
+        # retried until the one rule holds (>= 3 misses over >= 0.3 s), then silent
+        assert 3 <= c.emulator.requests_seen <= c.bus.txn.max_attempts(True)
+        assert c.bus.silent and c.rec.events("link_silent")
+        c.emulator.faults.update({"drop_reply_prob": 0.0})
+        assert (await c.bus.read_state(1)).addr == 1
+        assert not c.bus.silent
+        # each late reply arrives during the next attempt: its seq tells them apart
+        c.emulator.faults.update({"delay_s": 0.04})
+        timeouts = c.bus.timeouts
         with pytest.raises(MicroServoTimeout):
             await c.bus.read_state(1)
-        await asyncio.sleep(0.05)
-        assert c.bus.late_replies >= 2
+        missed = c.bus.timeouts - timeouts
+        assert missed >= 3
+        await wait_for(lambda: c.bus.late_replies >= missed)
         c.emulator.faults.update({"delay_s": 0.0})
         assert (await c.bus.read_state(1)).addr == 1
+
+
+async def test_one_late_reply_is_no_fault(hil_dir: Path, paper_scenario: Scenario) -> None:
+    """One reply 70 ms late (timeout 50 ms): retried and answered, the late one counted."""
+    async with chain(hil_dir, paper_scenario) as c:
+        c.emulator.faults.update({"late_next": 1, "late_s": 0.07})
+        assert (await c.bus.read_state(2)).addr == 2
+        assert c.bus.timeouts == 1 and c.bus.retries_done == 1
+        await wait_for(lambda: c.bus.late_replies == 1)
+        assert (await c.bus.read_joint_states()).keys() == set(JOINTS)
+        assert c.bus.late_replies == 1
+        assert not c.bus.silent and not c.rec.events("link_silent")
 
 
 async def test_unplug_and_replug(hil_dir: Path, paper_scenario: Scenario) -> None:
@@ -467,7 +494,8 @@ async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
         seen = emu.requests_seen
         with pytest.raises(MicroServoTimeout):
             await bus.read_probe()
-        assert emu.requests_seen == seen + 3
+        assert seen + 3 <= emu.requests_seen <= seen + bus.txn.max_attempts(True)
+        assert bus.silent
         emu.faults.update({"drop_reply_prob": 0.0})
         # A corrupted reply is retried.
         emu.faults.update({"corrupt_next": 1})

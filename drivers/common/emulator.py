@@ -24,6 +24,10 @@ class FaultSwitches:
     """Probability that one reply is silently not sent."""
     delay_s: float = 0.0
     """Extra latency added before every reply."""
+    late_next: int = 0
+    """Number of upcoming replies held back by ``late_s`` (one late reply, then on time)."""
+    late_s: float = 0.0
+    """How late each of the ``late_next`` replies is (on top of ``delay_s``)."""
     corrupt_next: int = 0
     """Number of upcoming replies that get one byte flipped (checksum error at the driver)."""
     corrupt_prob: float = 0.0
@@ -89,16 +93,20 @@ class ByteEmulator:
             f.garbage_next -= 1
             data[:0] = bytes(self.rng.randrange(256) for _ in range(self.rng.randint(1, 12)))
         self.replies_sent += 1
-        if f.delay_s <= 0 and not f.split and not self._pending:
+        late_s = 0.0
+        if f.late_next > 0:
+            f.late_next -= 1
+            late_s = f.late_s
+        if f.delay_s <= 0 and late_s <= 0 and not f.split and not self._pending:
             self._raw_write(bytes(data))
             return
-        task = asyncio.get_running_loop().create_task(self._deliver_later(bytes(data)))
+        task = asyncio.get_running_loop().create_task(self._deliver_later(bytes(data), late_s))
         self._pending.add(task)
         task.add_done_callback(self._pending.discard)
 
-    async def _deliver_later(self, data: bytes) -> None:
-        if self.faults.delay_s > 0:
-            await asyncio.sleep(self.faults.delay_s)
+    async def _deliver_later(self, data: bytes, late_s: float = 0.0) -> None:
+        if self.faults.delay_s + late_s > 0:
+            await asyncio.sleep(self.faults.delay_s + late_s)
         if self._wire is None:
             self._wire = asyncio.Lock()
         # A device sends one frame after the other: a split reply is never interleaved

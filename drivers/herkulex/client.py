@@ -1,15 +1,19 @@
 """The HerkuleX chain as the controllers see it: one async client per daisy chain.
 
-The chain is half duplex: one transaction at a time (:class:`ChainArbiter`, a
-lock whose waiters queue by priority, so :meth:`HerkulexBus.emergency_torque_off`
-is the next thing on the wire, at most one request timeout late). A request
-registers its future before the bytes go out and waits under ``asyncio.timeout``;
-replies are matched by servo ID and ACK command. The client knows every servo's
-ACK policy (RAM 1; it tracks its own writes to it) and never waits for a reply
-the policy will not send; broadcasts get none. Reads and STAT are retried up to
-``retries`` times; writes and jogs are not (a jog restarts its profile). A
-disconnect fails every pending request at once; :meth:`run` keeps the port open
-and reopens it when it comes back.
+The request/reply discipline is the shared engine's
+(:mod:`drivers.common.transaction`: the priority arbiter, so
+:meth:`HerkulexBus.emergency_torque_off` is the next thing on the wire; the pending
+reply; retries; late replies; the one rule for a silent chain). HerkuleX replies
+carry no sequence number: a reply is matched by servo ID, ACK command and, for a
+read, the register address and length, and after a missed reply the engine drains
+for ``late_guard_s`` (50 ms: a DRS servo answers within ~2 ms of the request; the
+guard covers a host or emulator stalled for as long again as the timeout) so the
+late reply is dropped, not taken for the next answer. The client knows every
+servo's ACK policy (RAM 1; it tracks its own writes to it) and never waits for a
+reply the policy will not send; broadcasts get none. Reads, STAT and register
+writes are idempotent (retried); jogs, REBOOT and ROLLBACK are not (a jog restarts
+its profile). A disconnect fails every pending request at once; :meth:`run` keeps
+the port open and reopens it when it comes back.
 
 Published: every frame in and out as :class:`RawFrame` on ``herkulex/raw``
 (skipped garbage and bad packets included, with a note), each ACK's status on
@@ -19,17 +23,14 @@ Published: every frame in and out as :class:`RawFrame` on ``herkulex/raw``
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
-import heapq
-import itertools
 import time
-from collections.abc import AsyncIterator, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.transaction import Attempt, ChainArbiter, Transactor
 from drivers.common.transport import SerialLink
 from drivers.herkulex.codec import (
     ACK_OFFSET,
@@ -138,44 +139,6 @@ class ServoReading:
 ChainLink = SerialLink
 
 
-class ChainArbiter:
-    """A lock for a half-duplex chain whose waiters are served by priority, then FIFO."""
-
-    def __init__(self) -> None:
-        self._busy = False
-        self._waiters: list[tuple[int, int, asyncio.Future[None]]] = []
-        self._seq = itertools.count()
-
-    async def acquire(self, priority: bool = False) -> None:
-        if not self._busy and not self._waiters:
-            self._busy = True
-            return
-        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        heapq.heappush(self._waiters, (0 if priority else 1, next(self._seq), fut))
-        try:
-            await fut
-        except asyncio.CancelledError:
-            if fut.done() and not fut.cancelled():
-                self.release()  # handed over just as we were cancelled: pass it on
-            raise
-
-    def release(self) -> None:
-        while self._waiters:
-            _, _, fut = heapq.heappop(self._waiters)
-            if not fut.done():
-                fut.set_result(None)
-                return
-        self._busy = False
-
-    @contextlib.asynccontextmanager
-    async def hold(self, priority: bool = False) -> AsyncIterator[None]:
-        await self.acquire(priority)
-        try:
-            yield
-        finally:
-            self.release()
-
-
 Severity = Literal["debug", "info", "warning", "error"]
 TorqueArg = TorqueMode | Literal["on", "off", "free", "brake"]
 _TORQUE_NAMES = {
@@ -202,11 +165,10 @@ class HerkulexBus:
         ack_policy: AckPolicy | int = AckPolicy.READS,
         reconnect_interval_s: float = 0.5,
         device: str = "herkulex",
+        late_guard_s: float = 0.05,
     ) -> None:
         self.device = device
         self.publish = publish
-        self.request_timeout_s = request_timeout_s
-        self.retries = retries
         self.joints: dict[str, int] = dict(joints or {})
         self._names = {sid: name for name, sid in self.joints.items()}
         self.models: dict[int, ServoModel] = dict(models or {})
@@ -216,17 +178,60 @@ class HerkulexBus:
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
         self.reader = PacketReader()
-        self.arbiter = ChainArbiter()
-        self._pending: tuple[int, int, asyncio.Future[Packet]] | None = None
-        self.timeouts = 0
+        self.txn: Transactor[Packet] = Transactor(
+            device,
+            self.link.write,
+            lambda: self.link.connected,
+            publish=publish,
+            timeout_s=request_timeout_s,
+            retries=retries,
+            guard_s=late_guard_s,
+            timeout_error=HerkulexTimeout,
+            not_connected=HerkulexNotConnected,
+            retry_on=(HerkulexReplyError,),
+            on_miss=self._flush_at_timeout,
+        )
         self.bytes_in = 0
         self.echoes = 0
-        self.retries_done = 0
-        self.late_replies = 0
         self.bad_packets = 0
-        self.consecutive_timeouts = 0
-        self.silent_after = 3
-        """After this many silent requests in a row a ``chain_silent`` event is published."""
+
+    # The engine's settings and counters under the names the rest of the code uses.
+    @property
+    def arbiter(self) -> ChainArbiter:
+        return self.txn.arbiter
+
+    @property
+    def request_timeout_s(self) -> float:
+        return self.txn.timeout_s
+
+    @property
+    def retries(self) -> int:
+        return self.txn.retries
+
+    @property
+    def timeouts(self) -> int:
+        return self.txn.timeouts
+
+    @property
+    def retries_done(self) -> int:
+        return self.txn.retries_done
+
+    @property
+    def late_replies(self) -> int:
+        return self.txn.late_replies
+
+    @property
+    def consecutive_timeouts(self) -> int:
+        return self.txn.health.consecutive
+
+    @property
+    def silent(self) -> bool:
+        """The chain is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
+        return self.txn.silent
+
+    def worst_case_s(self, idempotent: bool = True) -> float:
+        """The longest one request expecting a reply can hold the chain."""
+        return self.txn.worst_case_s(idempotent)
 
     # ------------------------------------------------------------------ link
     @property
@@ -255,14 +260,15 @@ class HerkulexBus:
 
     def _on_state(self, up: bool) -> None:
         if not up:
-            self._fail_pending(HerkulexNotConnected(f"{self.device}: port lost"))
+            self.txn.fail(HerkulexNotConnected(f"{self.device}: port lost"))
             leftover = self.reader.flush()
             if leftover:
                 self._raw("rx", leftover, "partial packet at disconnect")
 
-    def _fail_pending(self, exc: Exception) -> None:
-        if self._pending is not None and not self._pending[2].done():
-            self._pending[2].set_exception(exc)
+    def _flush_at_timeout(self) -> None:
+        leftover = self.reader.flush()
+        if leftover:
+            self._raw("rx", leftover, "partial packet at timeout")
 
     def _raw(self, direction: Literal["tx", "rx"], data: bytes, note: str = "") -> None:
         self.publish(f"{self.device}/raw", RawFrame.of(self.device, direction, data, note))
@@ -278,11 +284,10 @@ class HerkulexBus:
                 self.bad_packets += 1
                 self._raw("rx", item.data, "bad checksum")
                 self._event("bad_checksum", item.data.hex(), "warning")
-                pend = self._pending
-                if pend is not None and pend[0] == item.pid and not pend[2].done():
-                    pend[2].set_exception(
-                        HerkulexReplyError(f"{self.device}: reply from {item.pid} corrupted")
-                    )
+                self.txn.fail(
+                    HerkulexReplyError(f"{self.device}: reply from {item.pid} corrupted"),
+                    key=item.pid,
+                )
                 continue
             if item.cmd < ACK_OFFSET:
                 # a request heard back (single-wire adapter, or another host): not a reply
@@ -290,12 +295,7 @@ class HerkulexBus:
                 self._raw("rx", item.to_bytes(), "echo")
                 continue
             self._raw("rx", item.to_bytes())
-            pend = self._pending
-            if pend is not None and (item.pid, item.cmd) == pend[:2] and not pend[2].done():
-                pend[2].set_result(item)
-            else:
-                self.late_replies += 1
-                self._event("unexpected_reply", item.to_bytes().hex(), "warning")
+            self.txn.offer(item)
 
     # ----------------------------------------------------------- transactions
     def expects_reply(self, request: Request) -> bool:
@@ -311,81 +311,72 @@ class HerkulexBus:
 
     async def request(self, request: Request, *, priority: bool = False) -> ReadAck | Ack | None:
         """Send one request; the decoded ACK, or ``None`` when no ACK will come."""
-        idempotent = isinstance(request, RegisterRead | Stat | RegisterWrite)
-        attempts = 1 + (self.retries if idempotent else 0)
-        last: Exception | None = None
-        for attempt in range(attempts):
-            if attempt:
-                self.retries_done += 1
-                self._event("retry", f"{type(request).__name__} attempt {attempt + 1}: {last}")
-            try:
-                return await self._transact(request, priority)
-            except (HerkulexTimeout, HerkulexReplyError) as exc:
-                last = exc
-        assert last is not None
-        raise last
+        return await self.txn.transact(
+            lambda: self._attempt(request),
+            self._decode,
+            what=f"{type(request).__name__} to servo {request.to_packet().pid}",
+            idempotent=isinstance(request, RegisterRead | Stat | RegisterWrite),
+            priority=priority,
+        )
 
     async def _transact(self, request: Request, priority: bool) -> ReadAck | Ack | None:
+        """One attempt, never retried (an emergency frame repeated by its caller)."""
+        return await self.txn.transact(
+            lambda: self._attempt(request),
+            self._decode,
+            what=f"{type(request).__name__} to servo {request.to_packet().pid}",
+            idempotent=False,
+            priority=priority,
+        )
+
+    def _attempt(self, request: Request) -> Attempt[Packet]:
         packet = request.to_packet()
-        frame = packet.to_bytes()
-        want = self.expects_reply(request)
-        await self.arbiter.acquire(priority)
+        matches = None
+        if self.expects_reply(request):
+            want = (packet.pid, packet.cmd + ACK_OFFSET)
+            if isinstance(request, RegisterRead):
+                head = bytes((request.addr, request.length))
+
+                def matches(p: Packet) -> bool:
+                    return (p.pid, p.cmd) == want and p.data[:2] == head
+            else:
+
+                def matches(p: Packet) -> bool:
+                    return (p.pid, p.cmd) == want
+
+        return Attempt(
+            packet.to_bytes(),
+            matches,
+            key=packet.pid,
+            after_write=lambda: self._after_write(packet.pid, request),
+        )
+
+    def _after_write(self, pid: int, request: Request) -> None:
+        if isinstance(request, RegisterWrite) and request.memory == "ram":
+            self._note_policy_write(pid, request)
+        elif isinstance(request, Reboot | Rollback):
+            # RAM is reloaded from EEP: the policy is whatever EEP holds (the default here)
+            for sid in self.joints.values() if pid == BROADCAST_ID else (pid,):
+                self.ack_policy.pop(sid, None)
+
+    def _decode(self, reply: Packet) -> ReadAck | Ack:
         try:
-            if not self.link.connected:
-                raise HerkulexNotConnected(f"{self.device}: port {self.link.url} is not open")
-            fut: asyncio.Future[Packet] | None = None
-            if want:
-                fut = asyncio.get_running_loop().create_future()
-                self._pending = (packet.pid, packet.cmd + ACK_OFFSET, fut)
-            self._raw("tx", frame)
-            try:
-                self.link.write(frame)
-            except NotConnected as exc:
-                raise HerkulexNotConnected(str(exc)) from exc
-            if isinstance(request, RegisterWrite) and request.memory == "ram":
-                self._note_policy_write(packet.pid, request)
-            elif isinstance(request, Reboot | Rollback):
-                # RAM is reloaded from EEP: the policy is whatever EEP holds (the default here)
-                for sid in self.joints.values() if packet.pid == BROADCAST_ID else (packet.pid,):
-                    self.ack_policy.pop(sid, None)
-            if fut is None:
-                return None
-            try:
-                async with asyncio.timeout(self.request_timeout_s):
-                    reply = await fut
-            except TimeoutError:
-                self.timeouts += 1
-                self.consecutive_timeouts += 1
-                leftover = self.reader.flush()
-                if leftover:
-                    self._raw("rx", leftover, "partial packet at timeout")
-                if self.consecutive_timeouts == self.silent_after:
-                    self._event("chain_silent", f"{self.silent_after} requests unanswered", "error")
-                raise HerkulexTimeout(
-                    f"{self.device}: servo {packet.pid} did not answer "
-                    f"{type(request).__name__} in {self.request_timeout_s * 1000:.0f} ms"
-                ) from None
-            self.consecutive_timeouts = 0
-            try:
-                msg = decode(reply)
-            except HerkulexCodecError as exc:
-                raise HerkulexReplyError(f"{self.device}: malformed reply: {exc}") from exc
-            assert isinstance(msg, ReadAck | Ack)
-            self.publish(
-                f"{self.device}/status",
-                ServoStatus(
-                    self.device,
-                    msg.pid,
-                    self._names.get(msg.pid),
-                    msg.status_error,
-                    msg.status_detail,
-                    time.monotonic_ns(),
-                ),
-            )
-            return msg
-        finally:
-            self._pending = None
-            self.arbiter.release()
+            msg = decode(reply)
+        except HerkulexCodecError as exc:
+            raise HerkulexReplyError(f"{self.device}: malformed reply: {exc}") from exc
+        assert isinstance(msg, ReadAck | Ack)
+        self.publish(
+            f"{self.device}/status",
+            ServoStatus(
+                self.device,
+                msg.pid,
+                self._names.get(msg.pid),
+                msg.status_error,
+                msg.status_detail,
+                time.monotonic_ns(),
+            ),
+        )
+        return msg
 
     def _note_policy_write(self, pid: int, w: RegisterWrite) -> None:
         if w.addr <= Ram.ACK_POLICY < w.addr + len(w.data):

@@ -1,12 +1,13 @@
 """The micro-servo chain (wrist roll, wrist pitch, linear guide) as the controllers see it.
 
-Same discipline as the HerkuleX client (and it reuses its :class:`ChainArbiter` and
-:class:`ChainLink`): one transaction at a time on the half-duplex line, a future
-registered before the bytes go out, matched by (address, sequence number) — so a
-late reply to an earlier attempt can never be taken for the current one — a
-timeout on every request, retries for idempotent requests only (PING, READ_STATE,
-TORQUE, CLEAR_FAULTS, STOP), no wait after broadcasts, torque-off ahead of the
-queue, pending requests failed at once on disconnect.
+The request/reply discipline is the shared engine's (:mod:`drivers.common.transaction`):
+one transaction at a time on the half-duplex line, a reply matched by (address,
+sequence number) — every attempt gets a new sequence number, so a late reply to an
+earlier attempt can never be taken for the current one and no post-timeout drain is
+needed — a timeout on every request, retries for idempotent requests only (PING,
+READ_STATE, READ_PROBE, TORQUE, CLEAR_FAULTS, STOP), the engine's one rule for a
+silent chain, no wait for a reply after broadcasts, torque-off ahead of the queue,
+pending requests failed at once on disconnect.
 
 Units at this API are SI: rad for the wrist joints, m for the linear guide (the
 wire carries µrad / µm). Published: ``microservo/raw`` (RawFrame, every frame and
@@ -16,7 +17,6 @@ skipped byte), ``microservo/state`` (:class:`MicroServoState`), ``microservo/pro
 
 from __future__ import annotations
 
-import asyncio
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -24,7 +24,8 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
-from drivers.herkulex.client import ChainArbiter, ChainLink
+from drivers.common.transaction import Attempt, ChainArbiter, Transactor
+from drivers.common.transport import SerialLink
 from drivers.microservo.codec import (
     BROADCAST,
     DEFAULT_PROBE_ADDRESS,
@@ -185,22 +186,27 @@ class MicroServoBus:
         self.probe_addr = probe_addr
         """The inspection probe's board (``[microservo] probe_id``)."""
         self.publish = publish
-        self.request_timeout_s = request_timeout_s
-        self.retries = retries
         self.joints: dict[str, int] = dict(joints or {})
         self._names = {a: n for n, a in self.joints.items()}
         self.kinds: dict[int, JointKind] = {}
         """Learnt from PING; until then a joint named ``linear_guide`` is taken as linear."""
-        self.link = ChainLink(
+        self.link = SerialLink(
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
         self.reader = FrameReader()
-        self.arbiter = ChainArbiter()
+        self.txn: Transactor[Frame] = Transactor(
+            device,
+            self.link.write,
+            lambda: self.link.connected,
+            publish=publish,
+            timeout_s=request_timeout_s,
+            retries=retries,
+            timeout_error=MicroServoTimeout,
+            not_connected=MicroServoNotConnected,
+            retry_on=(MicroServoReplyError,),
+            on_miss=self._flush_at_timeout,
+        )
         self._seq = 0
-        self._pending: tuple[int, int, asyncio.Future[Frame]] | None = None
-        self.timeouts = 0
-        self.retries_done = 0
-        self.late_replies = 0
         self.bad_frames = 0
         self.bytes_in = 0
         self.echoes = 0
@@ -209,6 +215,40 @@ class MicroServoBus:
         self._probe_counter: int | None = None
         self.broadcast_guard_s = 0.001
         """Silence after a broadcast's last byte while the boards execute it (spec §8)."""
+
+    # The engine's settings and counters under the names the rest of the code uses.
+    @property
+    def arbiter(self) -> ChainArbiter:
+        return self.txn.arbiter
+
+    @property
+    def request_timeout_s(self) -> float:
+        return self.txn.timeout_s
+
+    @property
+    def retries(self) -> int:
+        return self.txn.retries
+
+    @property
+    def timeouts(self) -> int:
+        return self.txn.timeouts
+
+    @property
+    def retries_done(self) -> int:
+        return self.txn.retries_done
+
+    @property
+    def late_replies(self) -> int:
+        return self.txn.late_replies
+
+    @property
+    def silent(self) -> bool:
+        """The chain is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
+        return self.txn.silent
+
+    def worst_case_s(self, idempotent: bool = True) -> float:
+        """The longest one request expecting a reply can hold the chain."""
+        return self.txn.worst_case_s(idempotent)
 
     # ------------------------------------------------------------------ link
     @property
@@ -241,11 +281,15 @@ class MicroServoBus:
 
     def _on_state(self, up: bool) -> None:
         if not up:
-            if self._pending is not None and not self._pending[2].done():
-                self._pending[2].set_exception(MicroServoNotConnected(f"{self.device}: port lost"))
+            self.txn.fail(MicroServoNotConnected(f"{self.device}: port lost"))
             leftover = self.reader.flush()
             if leftover:
                 self._raw("rx", leftover, "partial frame at disconnect")
+
+    def _flush_at_timeout(self) -> None:
+        leftover = self.reader.flush()
+        if leftover:
+            self._raw("rx", leftover, "partial frame at timeout")
 
     def _on_data(self, data: bytes) -> None:
         self.bytes_in += len(data)
@@ -257,9 +301,9 @@ class MicroServoBus:
                 self.bad_frames += 1
                 self._raw("rx", item.data, "bad crc")
                 self._event("bad_crc", f"frame claiming address {item.claimed_addr}", "warning")
-                pend = self._pending
-                if pend is not None and pend[0] == item.claimed_addr and not pend[2].done():
-                    pend[2].set_exception(MicroServoReplyError(f"{self.device}: reply corrupted"))
+                self.txn.fail(
+                    MicroServoReplyError(f"{self.device}: reply corrupted"), key=item.claimed_addr
+                )
                 continue
             if not item.is_reply:
                 # a single-wire adapter hears the host's own frames: not a reply
@@ -267,17 +311,7 @@ class MicroServoBus:
                 self._raw("rx", item.to_bytes(), "echo")
                 continue
             self._raw("rx", item.to_bytes())
-            pend = self._pending
-            if (
-                item.is_reply
-                and pend is not None
-                and (item.addr, item.seq) == pend[:2]
-                and not pend[2].done()
-            ):
-                pend[2].set_result(item)
-            else:
-                self.late_replies += 1
-                self._event("unexpected_reply", item.to_bytes().hex(), "warning")
+            self.txn.offer(item)
 
     # ----------------------------------------------------------- transactions
     def _next_seq(self) -> int:
@@ -286,67 +320,44 @@ class MicroServoBus:
 
     async def request(self, request: Request, *, priority: bool = False) -> Reply | None:
         """Send a request; its decoded reply (``None`` for a broadcast)."""
-        attempts = 1 + (self.retries if isinstance(request, _IDEMPOTENT) else 0)
-        last: Exception | None = None
-        for attempt in range(attempts):
-            if attempt:
-                self.retries_done += 1
-                self._event("retry", f"{type(request).__name__} attempt {attempt + 1}: {last}")
-            try:
-                return await self._transact(request, priority)
-            except (MicroServoTimeout, MicroServoReplyError) as exc:
-                last = exc
-        assert last is not None
-        raise last
+        return await self._transact(request, priority, isinstance(request, _IDEMPOTENT))
 
-    async def _transact(self, request: Request, priority: bool) -> Reply | None:
-        await self.arbiter.acquire(priority)
+    async def _transact(
+        self, request: Request, priority: bool, idempotent: bool = False
+    ) -> Reply | None:
+        command = request.to_frame().command
+        return await self.txn.transact(
+            lambda: self._attempt(request),
+            lambda f: self._decode(f, command),
+            what=f"{type(request).__name__} to servo {request.to_frame().addr}",
+            idempotent=idempotent,
+            priority=priority,
+        )
+
+    def _attempt(self, request: Request) -> Attempt[Frame]:
+        seq = self._next_seq()
+        frame = request.to_frame()
+        frame = Frame(frame.addr, frame.ctrl, seq, frame.payload)
+        data = frame.to_bytes()
+        if frame.addr == BROADCAST:
+            # no reply: hold the line while the bytes go out and the boards execute it
+            return Attempt(data, hold_s=len(data) * 10 / self.link.baud + self.broadcast_guard_s)
+        want = (frame.addr, seq)
+        return Attempt(data, lambda f: (f.addr, f.seq) == want, key=frame.addr)
+
+    def _decode(self, reply_frame: Frame, command: int) -> Reply:
         try:
-            if not self.link.connected:
-                raise MicroServoNotConnected(f"{self.device}: port {self.link.url} is not open")
-            seq = self._next_seq()
-            frame = request.to_frame()
-            frame = Frame(frame.addr, frame.ctrl, seq, frame.payload)
-            data = frame.to_bytes()
-            fut: asyncio.Future[Frame] | None = None
-            if frame.addr != BROADCAST:
-                fut = asyncio.get_running_loop().create_future()
-                self._pending = (frame.addr, seq, fut)
-            self._raw("tx", data)
-            try:
-                self.link.write(data)
-            except NotConnected as exc:
-                raise MicroServoNotConnected(str(exc)) from exc
-            if fut is None:
-                await asyncio.sleep(len(data) * 10 / self.link.baud + self.broadcast_guard_s)
-                return None
-            try:
-                async with asyncio.timeout(self.request_timeout_s):
-                    reply_frame = await fut
-            except TimeoutError:
-                self.timeouts += 1
-                leftover = self.reader.flush()
-                if leftover:
-                    self._raw("rx", leftover, "partial frame at timeout")
-                raise MicroServoTimeout(
-                    f"{self.device}: servo {frame.addr} did not answer "
-                    f"{type(request).__name__} in {self.request_timeout_s * 1000:.0f} ms"
-                ) from None
-            try:
-                reply = decode(reply_frame)
-            except MicroServoCodecError as exc:
-                raise MicroServoReplyError(f"{self.device}: malformed reply: {exc}") from exc
-            if isinstance(reply, Nak):
-                self._event("nak", f"servo {reply.addr}: {reply.reason.name}", "warning")
-                raise MicroServoRefused(reply)
-            if reply.command != frame.command:
-                raise MicroServoReplyError(
-                    f"{self.device}: reply to 0x{reply.command:02x}, asked 0x{frame.command:02x}"
-                )
-            return reply  # type: ignore[return-value]
-        finally:
-            self._pending = None
-            self.arbiter.release()
+            reply = decode(reply_frame)
+        except MicroServoCodecError as exc:
+            raise MicroServoReplyError(f"{self.device}: malformed reply: {exc}") from exc
+        if isinstance(reply, Nak):
+            self._event("nak", f"servo {reply.addr}: {reply.reason.name}", "warning")
+            raise MicroServoRefused(reply)
+        if reply.command != command:
+            raise MicroServoReplyError(
+                f"{self.device}: reply to 0x{reply.command:02x}, asked 0x{command:02x}"
+            )
+        return reply  # type: ignore[return-value]
 
     # ---------------------------------------------------------------- commands
     async def ping(self, addr: int) -> PingReply:
