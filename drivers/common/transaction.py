@@ -163,7 +163,7 @@ class Attempt(Generic[R]):
     matches: Callable[[R], bool] | None = None
     """``None``: no reply will come (a broadcast, or an ACK policy that sends none)."""
     key: Hashable = None
-    """What a corrupted frame can still name (servo ID, transaction id): see :meth:`Transactor.fail`."""
+    """What a corrupted frame can still name (servo ID, transaction id), for ``fail``."""
     note: str = ""
     """Published with the tx :class:`RawFrame`."""
     hold_s: float = 0.0
@@ -236,14 +236,17 @@ class Transactor(Generic[R]):
         """The link is silent by the rule (until the next matched reply)."""
         return self.health.silent
 
-    def max_attempts(self, idempotent: bool, timeout_s: float | None = None) -> int:
+    def max_attempts(
+        self, idempotent: bool, timeout_s: float | None = None, retries: int | None = None
+    ) -> int:
         """A cap that the rule reaches first: after that many misses of at least
         ``timeout_s`` each, both the count and the span of the rule hold."""
         if not idempotent:
             return 1
         timeout = self.timeout_s if timeout_s is None else timeout_s
+        least = self.retries if retries is None else retries
         by_span = math.ceil(self.rule.span_s / timeout - 1e-9) + 1 if timeout > 0 else 1
-        return max(1 + self.retries, self.rule.misses, by_span)
+        return max(1 + least, self.rule.misses, by_span)
 
     def worst_case_s(self, idempotent: bool = True, timeout_s: float | None = None) -> float:
         """The longest one request can take once it holds the line (an upper bound).
@@ -304,13 +307,16 @@ class Transactor(Generic[R]):
         priority: bool = False,
         exclusive: bool = True,
         timeout_s: float | None = None,
+        retries: int | None = None,
     ) -> T | None:
         """Run one request: ``make()`` builds each attempt, ``decode`` checks and converts
         its reply (raising one of ``retry_on`` to have it retried). ``None`` when the
         attempt expects no reply. ``exclusive=False`` (a full-duplex link with sequence
-        numbers) goes out without waiting for the line."""
+        numbers) goes out without waiting for the line. ``retries`` overrides the
+        engine's for this request (the least an idempotent request is retried)."""
         timeout = self.timeout_s if timeout_s is None else timeout_s
-        cap = self.max_attempts(idempotent, timeout)
+        least = self.retries if retries is None else retries
+        cap = self.max_attempts(idempotent, timeout, least)
         attempt = 0
         while True:
             try:
@@ -321,7 +327,7 @@ class Transactor(Generic[R]):
                     # a miss: retried until the rule holds (at once if the link was silent)
                     if self.silent or attempt >= cap:
                         raise
-                elif attempt >= min(cap, 1 + self.retries):
+                elif attempt >= min(cap, 1 + least):
                     raise  # answered, but garbled: the device is there, retries as set
                 self.retries_done += 1
                 self._event("retry", f"{what} attempt {attempt + 1}: {exc}", "debug")

@@ -5,9 +5,13 @@ tracking (EDM tracking mode, ATR and LOCK on, fine-adjust, AUT_LockIn, continuou
 distance), polls TMC_GetCoordinate at ``poll_hz`` and publishes a
 :class:`TotalStationFix` on ``total-station/fix`` for every reply. A lost prism is
 re-acquired (fine-adjust + lock-in) at most once per ``reacquire_interval_s``; a
-silent instrument makes the session start over. One request is in flight at a
-time (GeoCOM is strictly request/reply); transaction ids run 1…32767 so a reply
-to an undecodable request (trid 0) never matches a pending one.
+silent instrument makes the session start over. Requests run on the shared engine
+(:mod:`drivers.common.transaction`): one in flight at a time (GeoCOM is strictly
+request/reply), a new transaction id per attempt — ids run 1…32767 so a reply to an
+undecodable request (trid 0) never matches a pending one, and a late reply is told
+apart by its id (no post-timeout drain) — and the engine's one rule for a silent
+instrument: ``max_silent_requests`` (3) consecutive misses spanning ≥ 0.3 s end
+the session.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.transaction import Attempt, SilenceRule, Transactor
 from drivers.common.transport import SerialLink
 from drivers.leica.codec import (
     MAX_TRID,
@@ -134,9 +139,7 @@ class TotalStationClient:
         self.use_crc = use_crc
         self.station_e = station_e
         self.lever_arm_b_m = prism_lever_arm_b_m
-        self.request_timeout_s = request_timeout_s
         self.motor_timeout_s = motor_timeout_s
-        self.retries = retries
         self.edm_mode = edm_mode
         self.wait_ms = wait_ms
         self.reacquire_interval_s = reacquire_interval_s
@@ -151,9 +154,17 @@ class TotalStationClient:
             reconnect_interval_s=reconnect_interval_s,
         )
         self._lines = LineBuffer()
-        self._pending: dict[int, asyncio.Future[tuple[GeoComReply, int]]] = {}
+        self.txn: Transactor[tuple[GeoComReply, int]] = Transactor(
+            name,
+            self.link.write,
+            lambda: self.link.connected,
+            publish=publish,
+            timeout_s=request_timeout_s,
+            retries=retries,
+            rule=SilenceRule(misses=max_silent_requests),
+            timeout_error=TotalStationTimeout,
+        )
         self._trid = 0
-        self._lock = asyncio.Lock()
         self._link_up = asyncio.Event()
         self._tracking = asyncio.Event()
         self._generation = 0
@@ -161,11 +172,31 @@ class TotalStationClient:
         self.latest_fix: TotalStationFix | None = None
         self.info: InstrumentInfo | None = None
         self.fixes = 0
-        self.late_replies = 0
         self.bad_lines = 0
-        self.timeouts = 0
         self.reacquisitions = 0
         self.sessions = 0
+
+    # The engine's settings and counters under the names the rest of the code uses.
+    @property
+    def request_timeout_s(self) -> float:
+        return self.txn.timeout_s
+
+    @property
+    def retries(self) -> int:
+        return self.txn.retries
+
+    @property
+    def timeouts(self) -> int:
+        return self.txn.timeouts
+
+    @property
+    def late_replies(self) -> int:
+        return self.txn.late_replies
+
+    @property
+    def silent(self) -> bool:
+        """The instrument is silent by the engine's rule (the session then starts over)."""
+        return self.txn.silent
 
     # ------------------------------------------------------------------ public API
 
@@ -271,15 +302,12 @@ class TotalStationClient:
         loop = asyncio.get_running_loop()
         period = 1.0 / self.poll_hz
         next_t = loop.time()
-        silent = 0
         last_acquire = loop.time()
         while self._generation == generation:
             try:
                 fix = await self.get_coordinate()
-                silent = 0
             except TotalStationTimeout:
-                silent += 1
-                if silent >= self.max_silent_requests:
+                if self.txn.silent:  # the engine's one rule: sustained silence
                     raise
                 fix = None
             except GeoComCodecError as exc:
@@ -350,39 +378,26 @@ class TotalStationClient:
     async def _request(
         self, rpc: int, params: tuple[str, ...], timeout_s: float | None, retries: int
     ) -> tuple[GeoComReply, int]:
-        async with self._lock:
-            for attempt in range(retries + 1):
-                try:
-                    return await self._exchange(rpc, params, timeout_s or self.request_timeout_s)
-                except TotalStationTimeout:
-                    if attempt == retries:
-                        raise
-                    self._event("retry", f"RPC {rpc} attempt {attempt + 2}", "debug")
-        raise AssertionError("unreachable")
+        """One RPC; ``retries > 0`` marks it idempotent (retried at least that often)."""
+        reply = await self.txn.transact(
+            lambda: self._attempt(rpc, params),
+            lambda answer: answer,
+            what=f"RPC {rpc}",
+            idempotent=retries > 0,
+            timeout_s=timeout_s or self.request_timeout_s,
+            retries=retries,
+        )
+        assert reply is not None  # every attempt expects a reply
+        return reply
 
-    async def _exchange(
-        self, rpc: int, params: tuple[str, ...], timeout_s: float
-    ) -> tuple[GeoComReply, int]:
-        if not self.link.connected:
-            raise NotConnected(f"{self.name}: port not open")
+    def _attempt(self, rpc: int, params: tuple[str, ...]) -> Attempt[tuple[GeoComReply, int]]:
         self._trid = self._trid % (MAX_TRID - 1) + 1
         trid = self._trid
-        data = GeoComRequest(rpc, params, trid, self.use_crc).to_bytes()
-        fut: asyncio.Future[tuple[GeoComReply, int]] = asyncio.get_running_loop().create_future()
-        self._pending[trid] = fut
-        try:
-            self.link.write(data)
-            self._publish(f"{self.name}/raw", RawFrame.of(self.name, "tx", data))
-            async with asyncio.timeout(timeout_s):
-                return await fut
-        except TimeoutError as exc:
-            self.timeouts += 1
-            raise TotalStationTimeout(
-                f"{self.name}: no reply to RPC {rpc} (trid {trid}) within {timeout_s} s"
-            ) from exc
-        finally:
-            if self._pending.get(trid) is fut:
-                del self._pending[trid]
+        return Attempt(
+            GeoComRequest(rpc, params, trid, self.use_crc).to_bytes(),
+            lambda answer: answer[0].trid == trid,
+            key=trid,
+        )
 
     # ------------------------------------------------------------------ receive side
 
@@ -396,19 +411,12 @@ class TotalStationClient:
                 self.bad_lines += 1
                 self._event("bad_line", str(exc), "warning")
                 if isinstance(exc, GeoComChecksumError) and exc.trid:
-                    pending = self._pending.get(exc.trid)
-                    if pending is not None and not pending.done():
-                        pending.set_exception(exc)  # fail now rather than time out
+                    self.txn.fail(exc, key=exc.trid)  # fail now rather than time out
                 continue
             if reply.com_rc and reply.trid == 0:
                 self._event("instrument_error", rc_name(reply.com_rc), "warning")
                 continue
-            fut = self._pending.get(reply.trid)
-            if fut is None or fut.done():
-                self.late_replies += 1
-                self._event("late_reply", reply.text(), "debug")
-                continue
-            fut.set_result((reply, t_rx))
+            self.txn.offer((reply, t_rx))
 
     def _on_state(self, up: bool) -> None:
         if up:
@@ -418,10 +426,7 @@ class TotalStationClient:
             return
         self._generation += 1
         self._link_up.clear()
-        for trid, fut in list(self._pending.items()):
-            if not fut.done():
-                fut.set_exception(NotConnected(f"{self.name}: port lost (trid {trid} pending)"))
-        self._pending.clear()
+        self.txn.fail(NotConnected(f"{self.name}: port lost"))
 
     def _event(self, kind: str, detail: str, severity: Severity) -> None:
         self._publish(f"{self.name}/event", DeviceEvent(self.name, kind, detail, severity))

@@ -4,9 +4,13 @@ One :class:`RollingBaseClient` per board. :meth:`RollingBaseClient.run` is the
 long-lived task: it keeps the serial port open (reopening it after a loss), checks
 the protocol version with a PING after every (re)connection, and turns the board's
 telemetry into :class:`RollingBaseTelemetry` published on ``rolling-base/telemetry``.
-Commands are requests: each registers its future under its sequence number before
-the bytes go out and waits for the ACK under ``asyncio.timeout``. One command is in
-flight at a time; :meth:`emergency_stop` does not wait for the queue.
+Commands are requests on the shared engine (:mod:`drivers.common.transaction`): each
+attempt gets a new sequence number, registered before the bytes go out, so a late
+ACK is recognised by its number, counted and dropped (no post-timeout drain). One
+command is in flight at a time; PING, ENABLE and DISABLE are retried until answered
+or the engine's one silence rule holds (≥ 3 misses over ≥ 0.3 s); DRIVE is not
+(the next set-point follows within a period). :meth:`emergency_stop` does not wait
+for the queue (the link is full duplex and the sequence number keeps the replies apart).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.transaction import Attempt, Transactor
 from drivers.common.transport import SerialLink
 from drivers.rolling_base.codec import (
     PROTOCOL_MAJOR,
@@ -136,8 +141,6 @@ class RollingBaseClient:
     ) -> None:
         self.name = name
         self._publish = publish
-        self.request_timeout_s = request_timeout_s
-        self.retries = retries
         self.firmware_timeout_ms = round(firmware_timeout_s * 1000)
         self.telemetry_silence_s = telemetry_silence_s
         self.link = SerialLink(
@@ -150,9 +153,16 @@ class RollingBaseClient:
             reconnect_interval_s=reconnect_interval_s,
         )
         self._buffer = FrameBuffer()
-        self._pending: dict[int, asyncio.Future[Payload]] = {}
+        self.txn: Transactor[Frame] = Transactor(
+            name,
+            self.link.write,
+            lambda: self.link.connected,
+            publish=publish,
+            timeout_s=request_timeout_s,
+            retries=retries,
+            timeout_error=RollingBaseTimeout,
+        )
         self._seq = 0
-        self._lock = asyncio.Lock()
         self._ready = asyncio.Event()
         self._link_up = asyncio.Event()
         self._generation = 0
@@ -162,9 +172,29 @@ class RollingBaseClient:
         self.version: ProtocolVersion | None = None
         self.telemetry_received = 0
         self.telemetry_lost = 0
-        self.late_replies = 0
         self.bad_frames = 0
-        self.timeouts = 0
+
+    # The engine's settings and counters under the names the rest of the code uses.
+    @property
+    def request_timeout_s(self) -> float:
+        return self.txn.timeout_s
+
+    @property
+    def retries(self) -> int:
+        return self.txn.retries
+
+    @property
+    def timeouts(self) -> int:
+        return self.txn.timeouts
+
+    @property
+    def late_replies(self) -> int:
+        return self.txn.late_replies
+
+    @property
+    def silent(self) -> bool:
+        """The board is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
+        return self.txn.silent
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -230,7 +260,7 @@ class RollingBaseClient:
     # -------------------------------------------------------------------- commands
 
     async def ping(self) -> ProtocolVersion:
-        reply = await self._request(Ping(), retries=self.retries)
+        reply = await self._request(Ping(), idempotent=True)
         if not isinstance(reply, Pong):
             raise RollingBaseError(f"{self.name}: PING answered with {reply}")
         version = ProtocolVersion(
@@ -245,24 +275,28 @@ class RollingBaseClient:
 
     async def enable(self) -> None:
         """Enable the servos with our firmware command timeout."""
-        await self._command(Enable(self.firmware_timeout_ms), retries=self.retries)
+        await self._command(Enable(self.firmware_timeout_ms), idempotent=True)
 
     async def disable(self) -> None:
-        await self._command(Disable(), retries=self.retries)
+        await self._command(Disable(), idempotent=True)
 
-    async def command(self, speed_m_s: float, steering_rad: float) -> Result:
+    async def command(
+        self, speed_m_s: float, steering_rad: float, *, retry: bool = False
+    ) -> Result:
         """Set forward speed and steering; returns OK or CLAMPED (saturated by the board).
 
-        Not retried: the controller sends the next set-point within a period anyway.
+        Not retried by default: the controller sends the next set-point within a period
+        anyway. ``retry=True`` for a set-point that stays right when resent (the zero
+        set-point of bring-up): retried like ENABLE.
         """
-        return await self._command(Drive.of(speed_m_s, steering_rad), retries=0)
+        return await self._command(Drive.of(speed_m_s, steering_rad), idempotent=retry)
 
     async def emergency_stop(self) -> None:
         """Stop the rollers now, ahead of any queued command; retried until acknowledged."""
         last: Exception | None = None
         for _ in range(self.retries + 2):
             try:
-                reply = await self._exchange(EmergencyStop())
+                reply = await self._request(EmergencyStop(), idempotent=False, exclusive=False)
             except (DeviceTimeout, NotConnected) as exc:
                 last = exc
                 continue
@@ -271,47 +305,31 @@ class RollingBaseClient:
                 return
         raise RollingBaseTimeout(f"{self.name}: emergency stop not acknowledged: {last}")
 
-    async def _command(self, body: Payload, retries: int) -> Result:
-        reply = await self._request(body, retries)
+    async def _command(self, body: Payload, idempotent: bool) -> Result:
+        reply = await self._request(body, idempotent)
         if not isinstance(reply, Ack):
             raise RollingBaseError(f"{self.name}: {body.TYPE.name} answered with {reply}")
         if not reply.result.accepted:
             raise RollingBaseRefused(body.TYPE.name, reply.result)
         return reply.result
 
-    async def _request(self, body: Payload, retries: int) -> Payload:
-        async with self._lock:
-            for attempt in range(retries + 1):
-                try:
-                    return await self._exchange(body)
-                except DeviceTimeout:
-                    if attempt == retries:
-                        raise
-                    self._event("retry", f"{body.TYPE.name} attempt {attempt + 2}", "debug")
-        raise AssertionError("unreachable")
+    async def _request(self, body: Payload, idempotent: bool, exclusive: bool = True) -> Payload:
+        reply = await self.txn.transact(
+            lambda: self._attempt(body),
+            lambda frame: frame.body,
+            what=body.TYPE.name,
+            idempotent=idempotent,
+            exclusive=exclusive,
+        )
+        assert reply is not None  # every attempt expects a reply
+        return reply
 
-    async def _exchange(self, body: Payload) -> Payload:
-        if not self.link.connected:
-            raise NotConnected(f"{self.name}: port not open")
+    def _attempt(self, body: Payload) -> Attempt[Frame]:
         self._seq = (self._seq + 1) & 0xFF
         seq = self._seq
-        data = Frame(seq, body).to_bytes()
-        fut: asyncio.Future[Payload] = asyncio.get_running_loop().create_future()
-        self._pending[seq] = fut
-        try:
-            self.link.write(data)
-            self._publish(f"{self.name}/raw", RawFrame.of(self.name, "tx", data, body.TYPE.name))
-            async with asyncio.timeout(self.request_timeout_s):
-                return await fut
-        except TimeoutError as exc:
-            self.timeouts += 1
-            raise RollingBaseTimeout(
-                f"{self.name}: no answer to {body.TYPE.name} (seq {seq}) "
-                f"within {self.request_timeout_s} s"
-            ) from exc
-        finally:
-            if self._pending.get(seq) is fut:
-                del self._pending[seq]
+        return Attempt(
+            Frame(seq, body).to_bytes(), lambda f: f.seq == seq, key=seq, note=body.TYPE.name
+        )
 
     # ---------------------------------------------------------------- receive side
 
@@ -330,12 +348,7 @@ class RollingBaseClient:
             if isinstance(body, Telemetry):
                 self._on_telemetry(frame.seq, body, t_rx)
                 continue
-            fut = self._pending.get(frame.seq)
-            if fut is None or fut.done():
-                self.late_replies += 1
-                self._event("late_reply", f"seq {frame.seq} {body}", "debug")
-                continue
-            fut.set_result(body)
+            self.txn.offer(frame)
 
     def _on_telemetry(self, seq: int, t: Telemetry, t_rx: int) -> None:
         prev = self.telemetry
@@ -361,10 +374,7 @@ class RollingBaseClient:
             return
         self._link_up.clear()
         self._ready.clear()
-        for seq, fut in list(self._pending.items()):
-            if not fut.done():
-                fut.set_exception(NotConnected(f"{self.name}: port lost (seq {seq} pending)"))
-        self._pending.clear()
+        self.txn.fail(NotConnected(f"{self.name}: port lost"))
 
     def _event(self, kind: str, detail: str, severity: Severity) -> None:
         self._publish(f"{self.name}/event", DeviceEvent(self.name, kind, detail, severity))
