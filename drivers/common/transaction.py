@@ -63,10 +63,11 @@ import itertools
 import math
 from collections.abc import AsyncIterator, Callable, Hashable
 from dataclasses import dataclass, field
-from typing import Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 from drivers.common.errors import DeviceTimeout, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.transport import SerialLink
 
 R = TypeVar("R")
 T = TypeVar("T")
@@ -225,6 +226,26 @@ class Transactor(Generic[R]):
         self.retries_done = 0
         self.late_replies = 0
         self.answered = 0
+
+    @classmethod
+    def on_link(
+        cls,
+        link: SerialLink,
+        publish: Publish,
+        timeout_s: float,
+        retries: int,
+        **options: Any,
+    ) -> Transactor[R]:
+        """The engine writing to ``link`` (and refusing while it is closed)."""
+        return cls(
+            link.name,
+            link.write,
+            lambda: link.connected,
+            publish=publish,
+            timeout_s=timeout_s,
+            retries=retries,
+            **options,
+        )
 
     # ------------------------------------------------------------------ budgets
     @property
@@ -434,10 +455,51 @@ class Transactor(Generic[R]):
         self.publish(f"{self.device}/event", DeviceEvent(self.device, kind, detail, severity))
 
 
+class TransactionClient:
+    """A client on the engine: its settings and counters under the names the clients
+    have always exposed (``bus.timeouts``, ``bus.late_replies``…)."""
+
+    txn: Transactor[Any]
+
+    @property
+    def arbiter(self) -> ChainArbiter:
+        return self.txn.arbiter
+
+    @property
+    def request_timeout_s(self) -> float:
+        return self.txn.timeout_s
+
+    @property
+    def retries(self) -> int:
+        return self.txn.retries
+
+    @property
+    def timeouts(self) -> int:
+        return self.txn.timeouts
+
+    @property
+    def retries_done(self) -> int:
+        return self.txn.retries_done
+
+    @property
+    def late_replies(self) -> int:
+        return self.txn.late_replies
+
+    @property
+    def silent(self) -> bool:
+        """The device is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
+        return self.txn.silent
+
+    def worst_case_s(self, idempotent: bool = True) -> float:
+        """The longest one request can hold the line (outer deadlines derive from it)."""
+        return self.txn.worst_case_s(idempotent)
+
+
 __all__ = [
     "Attempt",
     "ChainArbiter",
     "SilenceRule",
     "SilenceTracker",
+    "TransactionClient",
     "Transactor",
 ]

@@ -30,7 +30,7 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
-from drivers.common.transaction import Attempt, ChainArbiter, Transactor
+from drivers.common.transaction import Attempt, ChainArbiter, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.herkulex.codec import (
     ACK_OFFSET,
@@ -149,7 +149,7 @@ _TORQUE_NAMES = {
 }
 
 
-class HerkulexBus:
+class HerkulexBus(TransactionClient):
     """One HerkuleX daisy chain on one serial port."""
 
     def __init__(
@@ -178,13 +178,11 @@ class HerkulexBus:
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
         self.reader = PacketReader()
-        self.txn: Transactor[Packet] = Transactor(
-            device,
-            self.link.write,
-            lambda: self.link.connected,
-            publish=publish,
-            timeout_s=request_timeout_s,
-            retries=retries,
+        self.txn: Transactor[Packet] = Transactor.on_link(
+            self.link,
+            publish,
+            request_timeout_s,
+            retries,
             guard_s=late_guard_s,
             timeout_error=HerkulexTimeout,
             not_connected=HerkulexNotConnected,
@@ -194,44 +192,6 @@ class HerkulexBus:
         self.bytes_in = 0
         self.echoes = 0
         self.bad_packets = 0
-
-    # The engine's settings and counters under the names the rest of the code uses.
-    @property
-    def arbiter(self) -> ChainArbiter:
-        return self.txn.arbiter
-
-    @property
-    def request_timeout_s(self) -> float:
-        return self.txn.timeout_s
-
-    @property
-    def retries(self) -> int:
-        return self.txn.retries
-
-    @property
-    def timeouts(self) -> int:
-        return self.txn.timeouts
-
-    @property
-    def retries_done(self) -> int:
-        return self.txn.retries_done
-
-    @property
-    def late_replies(self) -> int:
-        return self.txn.late_replies
-
-    @property
-    def consecutive_timeouts(self) -> int:
-        return self.txn.health.consecutive
-
-    @property
-    def silent(self) -> bool:
-        """The chain is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
-        return self.txn.silent
-
-    def worst_case_s(self, idempotent: bool = True) -> float:
-        """The longest one request expecting a reply can hold the chain."""
-        return self.txn.worst_case_s(idempotent)
 
     # ------------------------------------------------------------------ link
     @property

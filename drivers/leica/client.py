@@ -23,7 +23,7 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
-from drivers.common.transaction import Attempt, SilenceRule, Transactor
+from drivers.common.transaction import Attempt, SilenceRule, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.leica.codec import (
     MAX_TRID,
@@ -112,7 +112,7 @@ class InstrumentInfo:
     firmware_version: tuple[int, int, int]
 
 
-class TotalStationClient:
+class TotalStationClient(TransactionClient):
     def __init__(
         self,
         url: str,
@@ -154,13 +154,11 @@ class TotalStationClient:
             reconnect_interval_s=reconnect_interval_s,
         )
         self._lines = LineBuffer()
-        self.txn: Transactor[tuple[GeoComReply, int]] = Transactor(
-            name,
-            self.link.write,
-            lambda: self.link.connected,
-            publish=publish,
-            timeout_s=request_timeout_s,
-            retries=retries,
+        self.txn: Transactor[tuple[GeoComReply, int]] = Transactor.on_link(
+            self.link,
+            publish,
+            request_timeout_s,
+            retries,
             rule=SilenceRule(misses=max_silent_requests),
             timeout_error=TotalStationTimeout,
         )
@@ -175,28 +173,6 @@ class TotalStationClient:
         self.bad_lines = 0
         self.reacquisitions = 0
         self.sessions = 0
-
-    # The engine's settings and counters under the names the rest of the code uses.
-    @property
-    def request_timeout_s(self) -> float:
-        return self.txn.timeout_s
-
-    @property
-    def retries(self) -> int:
-        return self.txn.retries
-
-    @property
-    def timeouts(self) -> int:
-        return self.txn.timeouts
-
-    @property
-    def late_replies(self) -> int:
-        return self.txn.late_replies
-
-    @property
-    def silent(self) -> bool:
-        """The instrument is silent by the engine's rule (the session then starts over)."""
-        return self.txn.silent
 
     # ------------------------------------------------------------------ public API
 

@@ -24,7 +24,7 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
-from drivers.common.transaction import Attempt, ChainArbiter, Transactor
+from drivers.common.transaction import Attempt, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.microservo.codec import (
     BROADCAST,
@@ -166,7 +166,7 @@ def _micro(value_si: float) -> int:
     return round(value_si * 1e6)
 
 
-class MicroServoBus:
+class MicroServoBus(TransactionClient):
     """One micro-servo chain on one serial port."""
 
     def __init__(
@@ -194,13 +194,11 @@ class MicroServoBus:
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
         self.reader = FrameReader()
-        self.txn: Transactor[Frame] = Transactor(
-            device,
-            self.link.write,
-            lambda: self.link.connected,
-            publish=publish,
-            timeout_s=request_timeout_s,
-            retries=retries,
+        self.txn: Transactor[Frame] = Transactor.on_link(
+            self.link,
+            publish,
+            request_timeout_s,
+            retries,
             timeout_error=MicroServoTimeout,
             not_connected=MicroServoNotConnected,
             retry_on=(MicroServoReplyError,),
@@ -215,40 +213,6 @@ class MicroServoBus:
         self._probe_counter: int | None = None
         self.broadcast_guard_s = 0.001
         """Silence after a broadcast's last byte while the boards execute it (spec §8)."""
-
-    # The engine's settings and counters under the names the rest of the code uses.
-    @property
-    def arbiter(self) -> ChainArbiter:
-        return self.txn.arbiter
-
-    @property
-    def request_timeout_s(self) -> float:
-        return self.txn.timeout_s
-
-    @property
-    def retries(self) -> int:
-        return self.txn.retries
-
-    @property
-    def timeouts(self) -> int:
-        return self.txn.timeouts
-
-    @property
-    def retries_done(self) -> int:
-        return self.txn.retries_done
-
-    @property
-    def late_replies(self) -> int:
-        return self.txn.late_replies
-
-    @property
-    def silent(self) -> bool:
-        """The chain is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
-        return self.txn.silent
-
-    def worst_case_s(self, idempotent: bool = True) -> float:
-        """The longest one request expecting a reply can hold the chain."""
-        return self.txn.worst_case_s(idempotent)
 
     # ------------------------------------------------------------------ link
     @property

@@ -23,7 +23,7 @@ from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
-from drivers.common.transaction import Attempt, Transactor
+from drivers.common.transaction import Attempt, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.rolling_base.codec import (
     PROTOCOL_MAJOR,
@@ -125,7 +125,7 @@ _STATE_NAMES: dict[BaseState, StateName] = {
 }
 
 
-class RollingBaseClient:
+class RollingBaseClient(TransactionClient):
     def __init__(
         self,
         url: str,
@@ -153,13 +153,11 @@ class RollingBaseClient:
             reconnect_interval_s=reconnect_interval_s,
         )
         self._buffer = FrameBuffer()
-        self.txn: Transactor[Frame] = Transactor(
-            name,
-            self.link.write,
-            lambda: self.link.connected,
-            publish=publish,
-            timeout_s=request_timeout_s,
-            retries=retries,
+        self.txn: Transactor[Frame] = Transactor.on_link(
+            self.link,
+            publish,
+            request_timeout_s,
+            retries,
             timeout_error=RollingBaseTimeout,
         )
         self._seq = 0
@@ -173,28 +171,6 @@ class RollingBaseClient:
         self.telemetry_received = 0
         self.telemetry_lost = 0
         self.bad_frames = 0
-
-    # The engine's settings and counters under the names the rest of the code uses.
-    @property
-    def request_timeout_s(self) -> float:
-        return self.txn.timeout_s
-
-    @property
-    def retries(self) -> int:
-        return self.txn.retries
-
-    @property
-    def timeouts(self) -> int:
-        return self.txn.timeouts
-
-    @property
-    def late_replies(self) -> int:
-        return self.txn.late_replies
-
-    @property
-    def silent(self) -> bool:
-        """The board is silent by the engine's rule (≥ 3 misses over ≥ 0.3 s)."""
-        return self.txn.silent
 
     # ------------------------------------------------------------------ lifecycle
 

@@ -60,37 +60,67 @@ class ArmReading:
 
 
 class ArmIo:
+    """Both chains as six joints; every call's deadline derived from the chains' budgets.
+
+    Each chain's engine knows the longest one request can take
+    (:meth:`~drivers.common.transaction.Transactor.worst_case_s`: 0.45 s on the HerkuleX
+    chain, 0.35 s on the micro-servo chain at the defaults). A call's deadline on a chain
+    is the number of requests it queues there, counting those of the calls running beside
+    it, times that worst case, so it can never cut a request short that the engine would
+    still answer or call silent. ``io_timeout_s`` is only a floor.
+    """
+
+    HERKULEX_PER_READ = len(HERKULEX_JOINTS) + 1
+    """A read queues three position reads and one STAT on the HerkuleX chain."""
+    MICRO_PER_READ = len(MICRO_JOINTS)
+
     def __init__(
-        self, herkulex: HerkulexBus, micro: MicroServoBus, io_timeout_s: float = 0.2
+        self, herkulex: HerkulexBus, micro: MicroServoBus, io_timeout_s: float = 0.0
     ) -> None:
         self.herkulex = herkulex
         self.micro = micro
         self.io_timeout_s = io_timeout_s
         self._status_next = 0
 
+    def deadline_s(self, chain: str, requests: int) -> float:
+        """The outer deadline for ``requests`` queued on ``chain`` (never below the floor)."""
+        bus = self.herkulex if chain == "herkulex" else self.micro
+        return max(self.io_timeout_s, requests * bus.worst_case_s())
+
+    @property
+    def read_deadline_s(self) -> float:
+        """The longest :meth:`read` can take before it raises."""
+        return max(
+            self.deadline_s("herkulex", self.HERKULEX_PER_READ),
+            self.deadline_s("microservo", self.MICRO_PER_READ),
+        )
+
     async def torque_on(self) -> None:
-        async with asyncio.timeout(2.0):
-            await self.herkulex.torque([self.herkulex.joint_id(n) for n in HERKULEX_JOINTS], "on")
-            await self.micro.torque([self.micro.joint_addr(n) for n in MICRO_JOINTS], "on")
+        hx = [self.herkulex.joint_id(n) for n in HERKULEX_JOINTS]
+        ms = [self.micro.joint_addr(n) for n in MICRO_JOINTS]
+        await self._timed(self.herkulex.torque(hx, "on"), "herkulex", len(hx))
+        await self._timed(self.micro.torque(ms, "on"), "microservo", len(ms))
 
     async def recover(self) -> None:
         """Clear latched servo errors (an overload turns a HerkuleX's torque off) and torque on."""
-        async with asyncio.timeout(2.0):
-            for n in HERKULEX_JOINTS:
-                await self.herkulex.clear_errors(self.herkulex.joint_id(n))
-            for n in MICRO_JOINTS:
-                await self.micro.clear_faults(self.micro.joint_addr(n))
+        for n in HERKULEX_JOINTS:
+            await self._timed(self.herkulex.clear_errors(self.herkulex.joint_id(n)), "herkulex", 1)
+        for n in MICRO_JOINTS:
+            await self._timed(self.micro.clear_faults(self.micro.joint_addr(n)), "microservo", 1)
         await self.torque_on()
 
-    async def _timed(self, coro: Coroutine[Any, Any, T], chain: str) -> T:
-        """One chain's request with its own deadline; every failure an ArmError naming it."""
+    async def _timed(self, coro: Coroutine[Any, Any, T], chain: str, requests: int) -> T:
+        """A call queueing ``requests`` on one chain, under the deadline derived from them;
+        every failure an ArmError naming the chain. A driver timeout here means the chain is
+        silent by the engine's rule: a single late or lost reply was retried inside."""
+        deadline = self.deadline_s(chain, requests)
         try:
-            async with asyncio.timeout(self.io_timeout_s):
+            async with asyncio.timeout(deadline):
                 return await coro
-        except TimeoutError as exc:
-            raise ArmError(f"{chain} chain: no answer within {self.io_timeout_s} s") from exc
-        except DriverError as exc:
+        except DriverError as exc:  # DeviceTimeout included: a TimeoutError, but the driver's
             raise ArmError(f"{chain} chain: {exc}") from exc
+        except TimeoutError as exc:
+            raise ArmError(f"{chain} chain: no answer within {deadline:.2f} s") from exc
 
     @staticmethod
     def _first_error(results: Sequence[object]) -> None:
@@ -100,10 +130,11 @@ class ArmIo:
 
     async def read(self) -> ArmReading:
         """All six joints (both chains in parallel), with one HerkuleX status per call."""
+        n_hx, n_ms = self.HERKULEX_PER_READ, self.MICRO_PER_READ  # the STAT queues with reads
         results = await asyncio.gather(
-            self._timed(self.herkulex.read_joint_positions(HERKULEX_JOINTS), "herkulex"),
-            self._timed(self.micro.read_joint_states(MICRO_JOINTS), "microservo"),
-            self._timed(self._next_status(), "herkulex"),
+            self._timed(self.herkulex.read_joint_positions(HERKULEX_JOINTS), "herkulex", n_hx),
+            self._timed(self.micro.read_joint_states(MICRO_JOINTS), "microservo", n_ms),
+            self._timed(self._next_status(), "herkulex", n_hx),
             return_exceptions=True,
         )
         self._first_error(results)
@@ -138,9 +169,12 @@ class ArmIo:
             self._timed(
                 self.herkulex.move_joints({n: g[n] for n in HERKULEX_JOINTS}, playtime_s),
                 "herkulex",
+                1,
             ),
             self._timed(
-                self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s), "microservo"
+                self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s),
+                "microservo",
+                1,
             ),
             return_exceptions=True,
         )

@@ -342,7 +342,7 @@ class MissionRunner:
         await self.dev.wait_connected(self.opt.connect_timeout_s)
         await self.arm.torque_on()
         await self.dev.base.enable()
-        await self.dev.base.command(0.0, 0.0)
+        await self.dev.base.command(0.0, 0.0, retry=True)  # a zero resent is still a zero
         reading = await self.arm.read()
         frames = rest_frames(self.cfg.arm_control, reading.joints, self.opt.deploy_leg_s)
         if frames is not None:
@@ -844,7 +844,9 @@ class MissionRunner:
         found: list[_Defect] = []
 
         async def probe(measured: ArmJoints, tcp_0: Vec) -> None:
-            sample = await asyncio.wait_for(self.dev.micro.read_probe(), 0.2)
+            sample = await asyncio.wait_for(
+                self.dev.micro.read_probe(), self.arm.deadline_s("microservo", 1)
+            )
             here = self._estimate() or est
             tcp_e = point_0_to_e(tcp_0, here.position_e, here.rpy_rad, cfg.arm_base_b_m)
             p: Vec3 = (float(tcp_e[0]), float(tcp_e[1]), float(tcp_e[2]))
