@@ -86,6 +86,11 @@ class ChainArbiter:
     def busy(self) -> bool:
         return self._busy
 
+    @property
+    def waiting(self) -> int:
+        """Callers queued for the line (a cancelled one may linger until its turn)."""
+        return sum(1 for _, _, fut in self._waiters if not fut.done())
+
     async def acquire(self, priority: bool = False) -> None:
         if not self._busy and not self._waiters:
             self._busy = True
@@ -394,12 +399,16 @@ class Transactor(Generic[R]):
                     async with asyncio.timeout(timeout_s):
                         reply = await pending.future
                 except TimeoutError:
-                    self._missed(pending, sent_s, loop.time())
-                    raise self._timeout_error(
-                        f"{self.device}: no answer to {what} within {timeout_s * 1000:.0f} ms"
-                    ) from None
+                    fut = pending.future
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        reply = fut.result()  # it came in time; the timer fired before we woke
+                    else:
+                        self._missed(pending, sent_s, loop.time())
+                        raise self._timeout_error(
+                            f"{self.device}: no answer to {what} within {timeout_s * 1000:.0f} ms"
+                        ) from None
                 except asyncio.CancelledError:
-                    if not pending.future.done():
+                    if pending.future.cancelled():  # (cancelled with the task awaiting it)
                         # its reply may still come: keep it from answering the next attempt
                         self._make_stale(pending, sent_s + timeout_s)
                     raise
