@@ -196,6 +196,20 @@ async def test_silent_instrument_restarts_the_session(rig: Rig) -> None:
     assert rig.client.sessions >= 2
 
 
+async def test_one_late_reply_is_dropped_and_no_fault(rig: Rig) -> None:
+    """A poll answered 0.4 s late (its timeout 0.3 s): one miss, the late reply told
+    apart by its transaction id and counted; the session goes on (the rule wants three)."""
+    sessions, timeouts = rig.client.sessions, rig.client.timeouts
+    rig.emu.faults.update({"late_next": 1, "late_s": 0.4})
+    async with asyncio.timeout(5.0):
+        while rig.client.late_replies < 1:
+            await asyncio.sleep(0.01)
+    assert rig.client.timeouts == timeouts + 1
+    assert (await rig.next_fixes(3))[-1].quality == "good"
+    assert rig.client.sessions == sessions and rig.client.tracking
+    assert not rig.client.silent and not rig.events("session_failed")
+
+
 async def test_unplug_and_replug(rig: Rig) -> None:
     rig.port.unplug()
     await asyncio.sleep(0.3)

@@ -260,6 +260,33 @@ async def test_silent_board_times_out_and_is_reported(rig: Rig) -> None:
     assert rig.events("telemetry_resumed")
 
 
+async def test_late_acks_are_told_apart_and_one_is_no_fault(rig: Rig) -> None:
+    rig.client.txn.timeout_s = 0.05
+    # One late frame (the board's next frame, an ACK or a telemetry frame, 80 ms late):
+    # repeated until it was an ACK; a PING is retried past it, never a fault.
+    for _ in range(20):
+        timeouts = rig.client.timeouts
+        rig.emu.faults.update({"late_next": 1, "late_s": 0.08})
+        await rig.client.ping()
+        if rig.client.timeouts > timeouts:
+            break
+    assert rig.client.timeouts == 1
+    async with asyncio.timeout(2.0):
+        while rig.client.late_replies < 1:
+            await asyncio.sleep(0.01)
+    assert not rig.client.silent and not rig.events("link_silent")
+    # Every ACK late: each told apart by its sequence number; silent only by the rule.
+    rig.emu.faults.update({"delay_s": 0.08})
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    with pytest.raises(RollingBaseTimeout):
+        await rig.client.ping()
+    assert loop.time() - t0 >= 0.3 and rig.client.silent
+    rig.emu.faults.update({"delay_s": 0.0})
+    await rig.client.ping()
+    assert not rig.client.silent and rig.events("link_resumed")
+
+
 async def test_unplug_fails_pending_and_replug_reconnects(rig: Rig) -> None:
     await rig.client.enable()
     rig.emu.faults.update({"delay_s": 0.05})
