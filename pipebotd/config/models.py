@@ -43,7 +43,9 @@ class SerialPort(Section):
     baud: Baud = 115200
     request_timeout_s: Positive = 0.05
     retries: Annotated[int, Field(ge=0, le=10)] = 2
-    """Retries for idempotent requests only."""
+    """Retries for idempotent requests only: the least; a request that keeps missing is
+    retried until the link is silent by the drivers' rule (≥ 3 misses over ≥ 0.3 s,
+    drivers/common/transaction.py)."""
     reconnect_interval_s: Positive = 0.5
 
 
@@ -121,7 +123,7 @@ class TotalStation(Section):
     reacquire_interval_s: Positive = 1.0
     """At most one re-acquisition of a lost prism (fine-adjust + lock-in) per this interval."""
     max_silent_requests: Annotated[int, Field(ge=1, le=100)] = 3
-    """Consecutive unanswered polls before the session starts over."""
+    """Consecutive unanswered requests, spanning ≥ 0.3 s, before the session starts over."""
 
 
 class Autopilot(Section):
