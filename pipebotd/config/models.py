@@ -227,6 +227,47 @@ class ArmControl(Section):
         "wrist_pitch": 300.0,
     }
     guide_max_speed_m_s: Positive = 0.1
+    max_accel_deg_s2: dict[str, Positive] = {
+        "shoulder_pitch": 1000.0,
+        "shoulder_yaw": 2000.0,
+        "elbow": 2000.0,
+        "wrist_roll": 600.0,
+        "wrist_pitch": 600.0,
+    }
+    """Joint acceleration limits; every trajectory is time-scaled to them (control/trajectory.py).
+
+    DRS-0101 joints, from the torque left over (DRS-0101/0201 manual §2-3: 12 kgf·cm =
+    1.18 N·m stall at 7.4 V) with Table 2's masses (50 g per DRS-0101, 25 g per
+    micro-servo, ~100 g of the 142 g of aluminium along the links): the stretched arm has
+    I ≈ 0.025 kg·m² about the shoulder pitch axis and needs ≈ 0.65 N·m to hold itself
+    horizontal, which leaves ≈ 0.5 N·m — what Table 5's 0.1 kg shoulder payload takes at
+    L = 0.5 m (0.49 N·m; 0.65 + 0.49 ≈ the stall torque, so the figures agree). 1000°/s²
+    (17.5 rad/s²) takes
+    0.44 N·m of it, so the bare arm accelerates within what the shoulder is rated to lift
+    at the worst pose. The shoulder yaw and the elbow turn only the forearm
+    (I ≈ 0.003 kg·m²): 2000°/s² takes ≈ 0.1 N·m, under 10 % of the stall torque, beside
+    Table 5's 0.2 kg elbow payload (0.41 N·m). The contour of Eq. 13–15 changes speed in
+    one 20 ms sample at its joins, which samples as 760 / 1260 / 490°/s² (pitch / yaw /
+    elbow), inside 0.9 × these. Wrist micro-servos (0.2 N·m, 300°/s, §II-D) have no
+    published acceleration: 600°/s² reaches the top speed in 0.5 s, the HerkuleX's default
+    maximum acceleration time (RAM 9: 45 × 11.2 ms = 0.504 s)."""
+    guide_max_accel_m_s2: Positive = 0.2
+    """The guide carriage reaches its top speed in 0.5 s, as the wrists do (0.1 N on ~0.5 kg
+    of arm)."""
+    servo_count_deg: dict[str, Positive] = {
+        "shoulder_pitch": 0.325,
+        "shoulder_yaw": 0.325,
+        "elbow": 0.325,
+        "wrist_roll": math.degrees(1e-6),
+        "wrist_pitch": math.degrees(1e-6),
+    }
+    """One position count of each joint's servo: DRS-0101 0.325°; the micro-servo protocol's
+    goals are in µrad (docs/protocols/microservo.md §4). The speed and acceleration checks
+    allow one count per period (per period²) beyond the limit."""
+    guide_count_m: Positive = 1e-6
+    """The guide's goals are in µm (docs/protocols/microservo.md §4)."""
+    limit_margin: Annotated[float, Field(gt=0, le=1)] = 0.9
+    """Trajectories are planned to this share of every speed and acceleration limit."""
     rate_hz: Positive = 50.0
     goal_timing: Literal["midpoint", "end_of_profile"] = "midpoint"
     """How playtime and goal are chosen (control/trajectory.py); midpoint is §III-C's rule."""

@@ -18,8 +18,8 @@ of the pipes: the guide moves only while the arm is above the array.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from pipebotd.control.arm import ALL_JOINTS, ArmJoints, ArmKinematics
@@ -154,14 +154,54 @@ class JointPath:
 
     def max_joint_speed(self) -> dict[str, float]:
         """Peak speed of every joint (the cosine blend peaks at π/2 · Δq / T)."""
+        return self._peaks(lambda dq, t: math.pi / 2 * dq / t)
+
+    def max_joint_accel(self) -> dict[str, float]:
+        """Peak acceleration of every joint (the cosine blend peaks at π²/2 · Δq / T²)."""
+        return self._peaks(lambda dq, t: math.pi**2 / 2 * dq / t**2)
+
+    def _peaks(self, peak: Callable[[float, float], float]) -> dict[str, float]:
         out = dict.fromkeys(ALL_JOINTS, 0.0)
         for a, b in zip(self.keyframes, self.keyframes[1:], strict=False):
             if b.duration_s <= 0:
                 continue
             da, db = a.joints.as_dict(), b.joints.as_dict()
             for n in ALL_JOINTS:
-                out[n] = max(out[n], math.pi / 2 * abs(db[n] - da[n]) / b.duration_s)
+                out[n] = max(out[n], peak(abs(db[n] - da[n]), b.duration_s))
         return out
+
+    def fitted_to(
+        self, max_speed: Mapping[str, float], max_accel: Mapping[str, float]
+    ) -> JointPath:
+        """This path with every leg at least as long as its joints' peaks allow.
+
+        A leg of duration T moving a joint by Δq peaks at π/2·Δq/T and π²/2·Δq/T², so it
+        needs T ≥ π/2·Δq / v_max and T ≥ π·√(Δq / (2·a_max)); legs already slower keep
+        their time. A leg of zero duration (an instant jump) is stretched like any other.
+        """
+        frames = [self.keyframes[0]]
+        for a, b in zip(self.keyframes, self.keyframes[1:], strict=False):
+            da, db = a.joints.as_dict(), b.joints.as_dict()
+            need = b.duration_s
+            for n in ALL_JOINTS:
+                dq = abs(db[n] - da[n])
+                if dq == 0.0:
+                    continue
+                v = max_speed.get(n)
+                if v is not None:
+                    need = max(need, math.pi / 2 * dq / v)
+                acc = max_accel.get(n)
+                if acc is not None:
+                    need = max(need, math.pi * math.sqrt(dq / (2.0 * acc)))
+            frames.append(b if need == b.duration_s else replace(b, duration_s=need))
+        return JointPath(frames)
+
+
+def arm_clear_above(kinematics: ArmKinematics, q: ArmJoints, clear_z_0: float) -> bool:
+    """Whether the elbow and the TCP are both above ``clear_z_0`` (clear of the array)."""
+    elbow_z = float(kinematics.elbow_0(q.linear_guide, q.shoulder_pitch)[2])
+    tcp_z = float(kinematics.fk_joints(q)[2])
+    return min(elbow_z, tcp_z) >= clear_z_0
 
 
 def check_guide_moves_lifted(

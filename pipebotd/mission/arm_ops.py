@@ -32,12 +32,13 @@ from pipebotd.control.deploy import (
     DeployPoses,
     JointPath,
     Keyframe,
+    arm_clear_above,
     deploy_sequence,
     retrieve_sequence,
 )
 from pipebotd.control.trajectory import (
     TrajectoryGenerator,
-    max_speeds_from_config,
+    limits_from_config,
     timing_from_config,
 )
 
@@ -171,24 +172,49 @@ class InspectionMotions:
     def retrieve(
         self, kin: ArmKinematics, cfg: ArmControl, start: ArmJoints
     ) -> TrajectoryGenerator:
-        return joint_trajectory(kin, cfg, retrieve_sequence(self.deploy_frames, start=start))
+        """Back to rest from wherever the arm is: after the contour, or cut short anywhere.
+
+        Down in the gap at its d0 (after the contour, or while rotating or unfolding) it
+        retraces the deploy, each leg taking the time it took going out; anywhere else —
+        lifted above the array while lifting, positioning or coming back — it goes the
+        way ``rest_frames`` does, so the guide never moves with the arm down.
+        """
+        rest_d0 = self.deploy_frames[0].joints.linear_guide
+        down_at_gap = abs(start.linear_guide - self.d0) <= 1e-3 and not arm_clear_above(
+            kin, start, clear_z_0(cfg)
+        )
+        if down_at_gap:
+            frames = retrieve_sequence(self.deploy_frames, start=start)
+        else:
+            leg_s = max(k.duration_s for k in self.deploy_frames[1:])
+            frames = rest_frames(cfg, start, leg_s, home_d0=rest_d0, kin=kin) or [
+                Keyframe("start", start, 0.0)
+            ]
+        return joint_trajectory(kin, cfg, frames)
 
 
 def joint_trajectory(
     kin: ArmKinematics, cfg: ArmControl, frames: list[Keyframe]
 ) -> TrajectoryGenerator:
+    """The keyframes streamed at the arm rate, each leg stretched to the joint limits."""
     return TrajectoryGenerator.joint_space(
         kin,
         JointPath(frames),
         period_s=1.0 / cfg.rate_hz,
         timing=timing_from_config(cfg),
         playtime_quantum_s=cfg.playtime_quantum_s,
-        max_speeds=max_speeds_from_config(cfg),
+        limits=limits_from_config(cfg),
     )
 
 
 def kinematics(cfg: ArmControl) -> ArmKinematics:
     return ArmKinematics(ArmGeometry.from_config(cfg))
+
+
+def clear_z_0(cfg: ArmControl) -> float:
+    """Height in {0} the elbow and TCP must be above to be clear of the array: the pipe
+    tops (the contour's axis height plus the pipe radius, its amplitude) and a link."""
+    return cfg.contour_z0_m + cfg.contour_amplitude_m + cfg.link_radius_m
 
 
 def inspection_motions(
@@ -229,37 +255,55 @@ def inspection_motions(
         period_s=1.0 / cfg.rate_hz,
         timing=timing_from_config(cfg),
         playtime_quantum_s=cfg.playtime_quantum_s,
-        max_speeds=max_speeds_from_config(cfg),
+        limits=limits_from_config(cfg),
     )
     return InspectionMotions(d0, frames, deploy, contour_gen, operation)
 
 
 def guide_leg_s(cfg: ArmControl, travel_m: float, leg_s: float) -> float:
-    """A guide move's duration: at least ``leg_s``, and slow enough for the guide's top speed
-    (the cosine blend peaks at π/2 times the mean speed; 10 % margin)."""
-    return max(leg_s, math.pi / 2 * abs(travel_m) / (0.9 * cfg.guide_max_speed_m_s))
+    """A guide move's nominal duration: at least ``leg_s``, and slow enough for the guide's
+    top speed (the cosine blend peaks at π/2 times the mean speed; ``limit_margin``).
+    ``joint_trajectory`` stretches it further if the acceleration needs it."""
+    return max(leg_s, math.pi / 2 * abs(travel_m) / (cfg.limit_margin * cfg.guide_max_speed_m_s))
 
 
 def rest_frames(
-    cfg: ArmControl, current: ArmJoints, leg_s: float, tolerance_rad: float = 0.05
+    cfg: ArmControl,
+    current: ArmJoints,
+    leg_s: float,
+    tolerance_rad: float = 0.05,
+    *,
+    home_d0: float = 0.0,
+    kin: ArmKinematics | None = None,
 ) -> list[Keyframe] | None:
-    """From wherever the arm is (above the pipes) to rest; None if it is there already."""
+    """From wherever the arm is to rest at ``home_d0``; None if it is there already.
+
+    An arm below the array's top (a start-up after a reset mid-inspection, a retract cut
+    short) first swings down to hang straight at its guide travel — the deploy's
+    through-the-gap pose, in the gap's plane — before it lifts; the guide moves only
+    with the arm lifted. Durations are nominal: ``joint_trajectory`` stretches any leg
+    the joint limits need.
+    """
     poses = DeployPoses.from_config(cfg)
     rest = poses.rest.as_dict()
-    rest["linear_guide"] = 0.0
+    rest["linear_guide"] = home_d0
     now = current.as_dict()
     if all(abs(now[k] - v) <= tolerance_rad for k, v in rest.items()):
         return None
     lifted = poses.lifted.as_dict()
     lifted_here = dict(lifted, linear_guide=now["linear_guide"])
-    lifted_home = dict(lifted, linear_guide=0.0)
+    lifted_home = dict(lifted, linear_guide=home_d0)
+    frames = [Keyframe("current", current, 0.0)]
+    if not arm_clear_above(kin or kinematics(cfg), current, clear_z_0(cfg)):
+        hang = dict(poses.through_gap.as_dict(), linear_guide=now["linear_guide"])
+        frames.append(Keyframe("down", ArmJoints.from_mapping(hang), leg_s))
     return [
-        Keyframe("current", current, 0.0),
+        *frames,
         Keyframe("lift", ArmJoints.from_mapping(lifted_here), leg_s),
         Keyframe(
             "centre",
             ArmJoints.from_mapping(lifted_home),
-            guide_leg_s(cfg, now["linear_guide"], leg_s),
+            guide_leg_s(cfg, now["linear_guide"] - home_d0, leg_s),
         ),
         Keyframe("rest", ArmJoints.from_mapping(rest), leg_s),
     ]
