@@ -47,6 +47,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
+from operator import attrgetter
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
@@ -260,7 +261,7 @@ class TrajectoryGenerator:
             if need <= 1.0:
                 break
             slow *= need
-        _check_goals(goals, period_s, factor, limits, max_speeds)
+        check_goal_stream(goals, period_s, limits or _speeds_only(max_speeds), factor)
         return cls(kinematics, goals, period_s, timing)
 
     @classmethod
@@ -307,7 +308,7 @@ class TrajectoryGenerator:
                     k == n,
                 )
             )
-        _check_goals(goals, period_s, factor, limits, max_speeds)
+        check_goal_stream(goals, period_s, limits or _speeds_only(max_speeds), factor)
         return cls(kinematics, goals, period_s, timing)
 
     # -- running -----------------------------------------------------------------------
@@ -377,7 +378,8 @@ def _stream_peaks(
     goals: list[ServoGoals], period_s: float
 ) -> tuple[dict[str, float], dict[str, float]]:
     """Peak |Δgoal| / period and |Δ²goal| / period² of every joint over the stream."""
-    q = np.array([[g.goals.as_dict()[n] for n in ALL_JOINTS] for g in goals], dtype=float)
+    joints = attrgetter(*ALL_JOINTS)
+    q = np.array([joints(g.goals) for g in goals], dtype=float)
     zero = np.zeros(len(ALL_JOINTS))
     v = np.abs(np.diff(q, axis=0)).max(axis=0) / period_s if len(q) > 1 else zero
     a = np.abs(np.diff(q, 2, axis=0)).max(axis=0) / period_s**2 if len(q) > 2 else zero
@@ -414,25 +416,25 @@ def _slowdown_needed(
     return need * (1.0 + 1e-6) if need > 1.0 else 1.0
 
 
-def _check_goals(
+def _speeds_only(max_speeds: Mapping[str, float] | None) -> JointRateLimits | None:
+    return JointRateLimits(speed=max_speeds, accel={}) if max_speeds else None
+
+
+def check_goal_stream(
     goals: list[ServoGoals],
     period_s: float,
-    factor: float,
     limits: JointRateLimits | None,
-    max_speeds: Mapping[str, float] | None,
+    speed_factor: float = 1.0,
 ) -> None:
-    """Raise JointLimitError where the stream exceeds a limit beyond one servo count."""
+    """Raise JointLimitError where the stream exceeds a limit by more than one servo count
+    per period (speeds, times ``speed_factor``) or per period² (accelerations)."""
     if limits is None:
-        if not max_speeds:
-            return
-        limits = JointRateLimits(speed=max_speeds, accel={})
+        return
     speed, accel = _stream_peaks(goals, period_s)
     for n in ALL_JOINTS:
-        bound = limits.speed_allowed(n, period_s)
-        if speed[n] * factor > bound:
+        if speed[n] * speed_factor > limits.speed_allowed(n, period_s):
             lim = limits.speed[n]
-            raise JointLimitError(n, speed[n] * factor, -lim, lim, what="speed")
-        bound = limits.accel_allowed(n, period_s)
-        if accel[n] > bound:
+            raise JointLimitError(n, speed[n] * speed_factor, -lim, lim, what="speed")
+        if accel[n] > limits.accel_allowed(n, period_s):
             lim = limits.accel[n]
             raise JointLimitError(n, accel[n], -lim, lim, what="acceleration")
