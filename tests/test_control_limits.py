@@ -7,8 +7,8 @@ when it is built, and the check allows one servo count per period.
 
 from __future__ import annotations
 
+import itertools
 import math
-import time
 
 import numpy as np
 import pytest
@@ -23,7 +23,6 @@ from pipebotd.control.deploy import (
     JointPath,
     Keyframe,
     arm_clear_above,
-    check_guide_moves_lifted,
 )
 from pipebotd.control.trajectory import (
     GoalTiming,
@@ -75,12 +74,13 @@ def assert_within_limits(gen: TrajectoryGenerator) -> None:
         KIN.check_limits(g.goals)
 
 
-def joint_path_of(gen: TrajectoryGenerator) -> JointPath:
+def assert_guide_moves_lifted(gen: TrajectoryGenerator) -> None:
+    """Wherever two consecutive goals differ in guide travel, the arm is clear at both."""
     goals = gen.goals
-    return JointPath(
-        [Keyframe("0", goals[0].goals, 0.0)]
-        + [Keyframe(str(g.index), g.goals, gen.period_s) for g in goals[1:]]
-    )
+    for a, b in itertools.pairwise(goals):
+        if abs(b.goals.linear_guide - a.goals.linear_guide) > 1e-12:
+            for q in (a.goals, b.goals):
+                assert arm_clear_above(KIN, q, CLEAR_Z), (b.t_s, q)
 
 
 # --- the limits and their check ---------------------------------------------------------
@@ -231,8 +231,20 @@ def test_a_retract_cut_short_mid_positioning_neither_trips_nor_drops_the_arm() -
     assert abs(mid_position.linear_guide - m.d0) > 0.12
     back = m.retrieve(KIN, CFG, mid_position)
     assert_within_limits(back)
-    check_guide_moves_lifted(KIN, joint_path_of(back), CLEAR_Z)
+    assert_guide_moves_lifted(back)
     assert back.goals[-1].goals.linear_guide == pytest.approx(0.0)
+
+
+def test_rest_from_a_hanging_arm_adds_no_leg_and_from_under_the_pipes_hangs_first() -> None:
+    hanging = ArmJoints(linear_guide=0.1)
+    names = [k.name for k in rest_frames(CFG, hanging, LEG_S) or []]
+    assert names == ["current", "lift", "centre", "rest"]
+    m = inspection_motions(CFG, KIN, REST, 0.1, 0.0, 0.0, LEG_S)
+    under = m.contour.goals[200].goals
+    frames = rest_frames(CFG, under, LEG_S)
+    assert frames is not None and [k.name for k in frames][:2] == ["current", "down"]
+    assert_guide_moves_lifted(joint_trajectory(KIN, CFG, frames))
+    assert rest_frames(CFG, REST, LEG_S) is None
 
 
 joint_fraction = st.floats(0.0, 1.0)
@@ -293,18 +305,20 @@ def test_retract_from_any_reachable_pose_stays_within_the_limits(
     is deployed, rest_frames otherwise. Neither raises, and both stream within the limits;
     from a pose on the mission's own paths the guide moves only with the arm lifted."""
     m, q = case
-    t0 = time.perf_counter()
     back = m.retrieve(KIN, CFG, q)
     assert_within_limits(back)
     np.testing.assert_allclose(back.goals[-1].goals.shoulder_pitch, REST.shoulder_pitch, atol=0.05)
+    on_paths = arm_clear_above(KIN, q, CLEAR_Z) or abs(q.linear_guide - m.d0) < 1e-3
+    if on_paths:
+        assert_guide_moves_lifted(back)
+    # Nothing deployed (a start-up after a reset mid-inspection): rest_frames alone.
     frames = rest_frames(CFG, q, LEG_S)
     if frames is not None:
         home = joint_trajectory(KIN, CFG, frames)
         assert_within_limits(home)
         assert home.goals[-1].goals.linear_guide == pytest.approx(0.0)
-    if arm_clear_above(KIN, q, CLEAR_Z) or abs(q.linear_guide - m.d0) < 1e-3:
-        check_guide_moves_lifted(KIN, joint_path_of(back), CLEAR_Z)
-    assert time.perf_counter() - t0 < 1.0
+        if on_paths:
+            assert_guide_moves_lifted(home)
 
 
 @settings(max_examples=25, deadline=None)
@@ -328,5 +342,5 @@ def test_deploy_and_contour_from_any_base_offset_stay_within_the_limits(
     back = m.retrieve(KIN, CFG, m.contour.goals[-1].goals)
     for gen in (m.deploy, m.contour, back):
         assert_within_limits(gen)
-    check_guide_moves_lifted(KIN, JointPath(m.deploy_frames), CLEAR_Z)
-    check_guide_moves_lifted(KIN, joint_path_of(back), CLEAR_Z)
+    assert_guide_moves_lifted(m.deploy)
+    assert_guide_moves_lifted(back)

@@ -294,8 +294,9 @@ def rest_frames(
     lifted_here = dict(lifted, linear_guide=now["linear_guide"])
     lifted_home = dict(lifted, linear_guide=home_d0)
     frames = [Keyframe("current", current, 0.0)]
-    if not arm_clear_above(kin or kinematics(cfg), current, clear_z_0(cfg)):
-        hang = dict(poses.through_gap.as_dict(), linear_guide=now["linear_guide"])
+    hang = dict(poses.through_gap.as_dict(), linear_guide=now["linear_guide"])
+    hanging = all(abs(now[k] - v) <= tolerance_rad for k, v in hang.items())
+    if not hanging and not arm_clear_above(kin or kinematics(cfg), current, clear_z_0(cfg)):
         frames.append(Keyframe("down", ArmJoints.from_mapping(hang), leg_s))
     return [
         *frames,
