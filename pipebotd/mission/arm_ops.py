@@ -186,7 +186,7 @@ class InspectionMotions:
         if down_at_gap:
             frames = retrieve_sequence(self.deploy_frames, start=start)
         else:
-            leg_s = max(k.duration_s for k in self.deploy_frames[1:])
+            leg_s = self.deploy_frames[1].duration_s  # the lift's, as going out
             frames = rest_frames(cfg, start, leg_s, home_d0=rest_d0, kin=kin) or [
                 Keyframe("start", start, 0.0)
             ]
