@@ -5,7 +5,9 @@ Request ``[LF]%R1Q,<rpc>[,<trid>[,<crc>]]:<p1>,<p2>…<CR><LF>``; reply
 CRC-16/ARC (poly 0xA001 reflected, init 0, check value 0xBB3D over ``b"123456789"``)
 in decimal, computed over the message text with the ``,<crc>`` field removed and
 without the line terminator (as geocompy does). Numbers are ASCII decimals, strings
-double-quoted; a leading LF clears the instrument's input buffer.
+double-quoted (a string may hold commas; it cannot hold a double quote), bytes as
+two hex digits in single quotes (``'0C'``); a leading LF clears the instrument's input
+buffer.
 
 :class:`LineBuffer` splits the byte stream into lines, starting each at the last
 ``%R1`` marker so garbage before a message is skipped, and bounds its memory.
@@ -96,18 +98,40 @@ class Rpc(enum.IntEnum):
     COM_SetDoublePrecision = 107
     COM_GetDoublePrecision = 108
     COM_GetSWVersion = 110
+    TMC_GetAngle1 = 2003
     TMC_DoMeasure = 2008
+    TMC_GetStation = 2009
+    TMC_SetStation = 2010
+    TMC_GetHeight = 2011
+    TMC_SetHeight = 2012
     TMC_SetEdmMode = 2020
     TMC_GetEdmMode = 2021
+    TMC_GetPrismCorr = 2023
+    TMC_SetPrismCorr = 2024
+    TMC_GetFace = 2026
     TMC_GetCoordinate = 2082
+    TMC_GetAngle5 = 2107
     TMC_GetSimpleMea = 2108
+    TMC_SetOrientation = 2113
+    TMC_GetSimpleCoord = 2116
+    TMC_QuickDist = 2117
     TMC_GetFullMeas = 2167
     CSV_GetInstrumentNo = 5003
     CSV_GetInstrumentName = 5004
+    CSV_GetDateTime = 5008
+    CSV_GetIntTemp = 5011
     CSV_GetSWVersion = 5034
+    CSV_GetDeviceConfig = 5035
+    CSV_CheckPower = 5039
     MOT_ReadLockStatus = 6021
     AUT_LockIn = 9013
+    AUT_MakePositioning = 9027
+    AUT_ChangeFace = 9028
+    AUT_Search = 9029
     AUT_FineAdjust = 9037
+    BAP_SetPrismType = 17008
+    BAP_GetPrismType = 17009
+    BAP_MeasDistanceAngle = 17017
     BAP_SetMeasPrg = 17019
     BAP_SearchTarget = 17020
     AUS_SetUserAtrState = 18005
@@ -119,6 +143,8 @@ class Rpc(enum.IntEnum):
 _REQ = re.compile(r"^%R1Q,(\d+)(?:,(\d+))?(?:,(\d+))?:(.*)$")
 _REP = re.compile(r"^%R1P,(\d+),(\d+)(?:,(\d+))?:(\d+)(?:,(.*))?$")
 _VALUE = re.compile(r'^(?:-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?|"[^"]*"|\'[0-9A-Fa-f]+\')$')
+_TOKEN = re.compile(r'"[^"]*"|[^,]*')
+_LAX_HEAD = re.compile(rb"^%R1Q,\d+,(\d+)(,\d+)?(?=[,:])")
 
 
 def format_float(x: float, precision: int = 15) -> str:
@@ -130,13 +156,37 @@ def format_float(x: float, precision: int = 15) -> str:
 
 
 def _split_values(text: str, line: bytes) -> tuple[str, ...]:
+    """Values split at the commas that are not inside a double-quoted string."""
     if text == "":
         return ()
-    values = tuple(text.split(","))
-    for v in values:
+    values: list[str] = []
+    i = 0
+    while True:
+        m = _TOKEN.match(text, i)
+        assert m is not None  # the pattern matches the empty string
+        v = m.group(0)
         if not _VALUE.match(v):
             raise GeoComCodecError(f"bad value {v!r}", line)
-    return values
+        values.append(v)
+        i = m.end()
+        if i == len(text):
+            return tuple(values)
+        if text[i] != ",":
+            raise GeoComCodecError(f"text after value {v!r}", line)
+        i += 1
+
+
+def request_head(line: bytes) -> tuple[int | None, bool]:
+    """The transaction id and CRC flag of a request line that did not decode, where readable.
+
+    An instrument answers an unreadable request with COM_WRONG_FORMAT under the request's
+    own transaction id, so the client can match the error to its request.
+    """
+    m = _LAX_HEAD.match(line)
+    if m is None:
+        return None, False
+    trid = int(m.group(1))
+    return (trid if trid < MAX_TRID else None), m.group(2) is not None
 
 
 def _decode(line: bytes) -> str:
@@ -249,7 +299,7 @@ class GeoComReply:
 
 
 def quote(s: str) -> str:
-    if '"' in s or "," in s or not s.isascii():
+    if '"' in s or not s.isascii() or not s.isprintable():
         raise GeoComCodecError(f"cannot encode string {s!r}")
     return f'"{s}"'
 

@@ -23,15 +23,57 @@ The tracking model, sampled at 50 Hz:
   1292 (no distance) when locked out and no prism under the crosshair; 1285 before any
   distance was measured; 1293 on the ``busy_next`` fault. Failed calls still return the
   eight values (the last ones measured).
+
+Station set-up, as a surveyor's script does it before tracking:
+
+* ``TMC_SetStation``/``TMC_GetStation`` (E0, N0, H0, instrument height),
+  ``TMC_SetHeight``/``TMC_GetHeight`` (reflector height), ``TMC_SetOrientation`` (the
+  Hz reading of where the telescope points now). Coordinates are then
+  ``station + R(orientation)·(prism − instrument) + (0, 0, hi − ht)``; the defaults (all
+  zero) report the prism relative to the instrument in the site's axes, which is what
+  the daemon's client expects unless it sets the station up itself.
+* ``TMC_SetPrismCorr``/``TMC_GetPrismCorr`` and ``BAP_SetPrismType``/
+  ``BAP_GetPrismType``: the instrument adds its configured constant to the raw EDM
+  distance; the mounted prism has its own (``StationModel.prism_constant_m``, the
+  GRZ101 360° mini prism, BAP type MINI360 = 7). A configured constant that differs from
+  the mounted prism's shifts every slope distance by the difference, as on the
+  instrument. The power-up configuration matches the mounted prism.
+* ``TMC_GetFace`` and ``AUT_ChangeFace`` (face II reads Hz + 180°, V → 360° − V);
+  ``TMC_GetAngle1``/``TMC_GetAngle5`` (where the telescope points; it points north,
+  horizontal, before any aiming); ``TMC_QuickDist``, ``TMC_GetSimpleCoord`` and
+  ``BAP_MeasDistanceAngle`` (measure through the same model as ``TMC_GetCoordinate``);
+  ``AUT_MakePositioning`` (turn to Hz/V; with ATR mode 1, fine-adjust onto a prism in
+  the ATR field or answer 8710), ``AUT_Search`` (a prism inside the window around the
+  telescope is found, else 8710).
+* ``CSV_GetDateTime`` (UTC, bytes as ``'0C'``), ``CSV_GetIntTemp``,
+  ``CSV_CheckPower`` and ``CSV_GetDeviceConfig`` answer from the model.
+
+Deliberate simplifications (what a real MS50 does beyond this, and why it is left out):
+
+* The telescope moves at once: positioning, searching and changing face take no time,
+  so a reply never reports a motor still turning. Nothing the daemon does depends on
+  the motors' speed; the tracking model above limits what the telescope can follow.
+* ``AUT_ChangeFace`` and ``AUT_MakePositioning`` release a lock (status 0): the real
+  instrument also drops LOCK when the telescope is driven away from the prism.
+* ``TMC_DoMeasure`` modes 4 (signal) and 11 (frequency) are accepted and replace any
+  distance measurement, which leaves ``TMC_GetCoordinate`` at 1285 (angles only) until a
+  distance program runs again; the signal and frequency values themselves
+  (``TMC_GetSignal``) are not emulated, nothing in the project reads them.
+* The angle accuracy, the inclination values and the compensator are constants: the
+  instrument stands still and levelled in every scenario.
+* A request that cannot be decoded gets COM_WRONG_FORMAT (3078) under its own
+  transaction id where that id is readable (else 0); an out-of-range or non-finite
+  parameter (``1e309``) gets GRC_IVPARAM (2).
 """
 
 from __future__ import annotations
 
 import asyncio
+import datetime as dt
 import math
 import random
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -48,6 +90,7 @@ from drivers.leica.codec import (
     Rpc,
     format_float,
     quote,
+    request_head,
     rotate,
     rotation_e_b,
 )
@@ -59,6 +102,31 @@ ATR_FIELD_RAD = math.radians(0.75)
 CONTINUOUS_EDM = {6, 7, 8, 9}
 CONTINUOUS_PRG = {4, 5, 6, 10}
 MEASURE_CMDS = {1, 2, 6, 8, 10}
+"""TMC_DoMeasure programs that measure a distance (TMC_MEASURE_PRG)."""
+OTHER_MEASURE_CMDS = {4, 11}
+"""TMC_SIGNAL and TMC_FREQUENCY: accepted, no distance."""
+PRISM_MINI360 = 7
+PRISM_CONSTANTS_M = {
+    0: 0.0,  # ROUND, GPR1xx: Leica's reference prism
+    1: 0.0175,  # MINI, GMP101/111
+    2: 0.0344,  # TAPE
+    3: 0.0231,  # 360, GRZ4/GRZ122
+    PRISM_MINI360: 0.030,  # MINI360, GRZ101
+    8: 0.0,  # MINIZERO
+    11: 0.0231,  # GRZ121
+}
+"""Leica constants (added to the raw EDM distance) of the BAP_PRISMTYPE values emulated;
+the user-defined types (4–6, 9) and the rest answer GRC_IVPARAM."""
+DEVICE_CLASS_TS50_1 = 651
+"""TPC_DEVICE_CLASS of the Nova TS50/MS50 family, 1\" angle accuracy."""
+CAP_MOTORIZED, CAP_ATR, CAP_EGL, CAP_LASERPLUMB, CAP_REFLESS, CAP_POWERSEARCH = (
+    0x4,
+    0x8,
+    0x10,
+    0x80,
+    0x400,
+    0x800,
+)
 
 
 class StationVehicleView(Protocol):
@@ -105,6 +173,14 @@ class StationModel:
     instrument_name: str = "MS50"
     geocom_version: tuple[int, int, int] = (3, 0, 0)
     firmware_version: tuple[int, int, int] = (5, 50, 0)
+    prism_constant_m: float = PRISM_CONSTANTS_M[PRISM_MINI360]
+    """Leica constant of the mounted prism, the GRZ101 360° mini prism (+30.0 mm)."""
+    internal_temperature_c: float = 24.5
+    battery_percent: int = 87
+    power_source: int = 2
+    """CSV_POWER_PATH of the supply in use: 1 external, 2 internal battery."""
+    clock: Callable[[], dt.datetime] = field(default=lambda: dt.datetime.now(dt.UTC))
+    """The instrument's clock (UTC)."""
 
 
 UNLOCKED, LOCKED, PREDICTING = 0, 1, 2  # MOT_ReadLockStatus values
@@ -161,7 +237,17 @@ class TotalStationEmulator(ByteEmulator):
         self._t0: float | None = None
         self.requests = 0
         self.crc_errors = 0
+        self.wrong_format = 0
         self.lock_losses = 0
+        # station set-up (the instrument's configuration; zero: relative to the instrument)
+        self.station_enh = (0.0, 0.0, 0.0)
+        self.instrument_height_m = 0.0
+        self.reflector_height_m = 0.0
+        self.orientation_rad = 0.0
+        """Added to the raw horizontal angle (the site's north) to give the Hz reading."""
+        self.face = 0
+        self.prism_type = PRISM_MINI360
+        self.prism_corr_m = model.prism_constant_m
         self._handlers: dict[int, Callable[[GeoComRequest], tuple[int, tuple[str, ...]]]] = {
             Rpc.COM_NullProc: lambda r: (Rc.OK, ()),
             Rpc.COM_GetDoublePrecision: lambda r: (Rc.OK, (str(self.precision),)),
@@ -185,6 +271,47 @@ class TotalStationEmulator(ByteEmulator):
             Rpc.BAP_SearchTarget: self._search_target,
             Rpc.AUT_LockIn: self._lock_in,
             Rpc.MOT_ReadLockStatus: lambda r: (Rc.OK, (str(self.lock_status),)),
+            Rpc.TMC_SetStation: self._set_station,
+            Rpc.TMC_GetStation: self._get_station,
+            Rpc.TMC_SetHeight: self._set_height,
+            Rpc.TMC_GetHeight: lambda r: (Rc.OK, (self._f(self.reflector_height_m),)),
+            Rpc.TMC_SetOrientation: self._set_orientation,
+            Rpc.TMC_SetPrismCorr: self._set_prism_corr,
+            Rpc.TMC_GetPrismCorr: lambda r: (Rc.OK, (self._f(self.prism_corr_m),)),
+            Rpc.BAP_SetPrismType: self._set_prism_type,
+            Rpc.BAP_GetPrismType: lambda r: (Rc.OK, (str(self.prism_type),)),
+            Rpc.TMC_GetFace: lambda r: (Rc.OK, (str(self.face),)),
+            Rpc.TMC_GetAngle1: self._get_angle1,
+            Rpc.TMC_GetAngle5: self._get_angle5,
+            Rpc.TMC_QuickDist: self._quick_dist,
+            Rpc.TMC_GetSimpleCoord: self._get_simple_coord,
+            Rpc.BAP_MeasDistanceAngle: self._meas_distance_angle,
+            Rpc.AUT_Search: self._aut_search,
+            Rpc.AUT_MakePositioning: self._make_positioning,
+            Rpc.AUT_ChangeFace: self._change_face,
+            Rpc.CSV_GetDateTime: self._get_datetime,
+            Rpc.CSV_GetIntTemp: lambda r: (
+                Rc.OK,
+                (self._f(self.model.internal_temperature_c),),
+            ),
+            Rpc.CSV_CheckPower: lambda r: (
+                Rc.OK,
+                tuple(map(str, (self.model.battery_percent, self.model.power_source, 0))),
+            ),
+            Rpc.CSV_GetDeviceConfig: lambda r: (
+                Rc.OK,
+                (
+                    str(DEVICE_CLASS_TS50_1),
+                    str(
+                        CAP_MOTORIZED
+                        | CAP_ATR
+                        | CAP_EGL
+                        | CAP_LASERPLUMB
+                        | CAP_REFLESS
+                        | CAP_POWERSEARCH
+                    ),
+                ),
+            ),
         }
 
     # ------------------------------------------------------------------ the world
@@ -259,7 +386,10 @@ class TotalStationEmulator(ByteEmulator):
             return
         except GeoComCodecError:
             if line.startswith(b"%R1Q"):
-                self.send(GeoComReply(Rc.OK, (), 0, Rc.COM_WRONG_FORMAT).to_bytes())
+                self.wrong_format += 1
+                trid, crc = request_head(line)
+                reply = GeoComReply(Rc.OK, (), trid or 0, Rc.COM_WRONG_FORMAT, use_crc=crc)
+                self.send(reply.to_bytes())
             return
         self.requests += 1
         handler = self._handlers.get(req.rpc)
@@ -268,7 +398,7 @@ class TotalStationEmulator(ByteEmulator):
         else:
             try:
                 rc, values = handler(req)
-            except (ValueError, IndexError, GeoComCodecError):
+            except (ValueError, IndexError, OverflowError, GeoComCodecError):
                 rc, values = int(Rc.IVPARAM), ()
         reply = GeoComReply(int(rc), values, req.trid or 0, 0, req.use_crc)
         self.send(reply.to_bytes())
@@ -276,10 +406,21 @@ class TotalStationEmulator(ByteEmulator):
     # ------------------------------------------------------------------ handlers
 
     @staticmethod
-    def _ints(req: GeoComRequest, n: int) -> list[int]:
+    def _floats(req: GeoComRequest, n: int) -> list[float]:
+        """Exactly n finite numbers, else ValueError (answered GRC_IVPARAM)."""
         if len(req.params) != n:
             raise ValueError(f"{n} parameters expected")
-        return [int(float(p)) for p in req.params]
+        out = [float(p) for p in req.params]
+        if not all(math.isfinite(x) for x in out):
+            raise ValueError(f"non-finite parameter in {req.params}")
+        return out
+
+    @classmethod
+    def _ints(cls, req: GeoComRequest, n: int) -> list[int]:
+        return [int(x) for x in cls._floats(req, n)]
+
+    def _f(self, x: float) -> str:
+        return format_float(x, self.precision)
 
     def _set_precision(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
         (digits,) = self._ints(req, 1)
@@ -319,6 +460,9 @@ class TotalStationEmulator(ByteEmulator):
                 self._single_distance = _angles(self._rel())[2]
             else:
                 return Rc.TMC_DIST_ERROR, ()
+        elif cmd in OTHER_MEASURE_CMDS:
+            self.measuring = False
+            self._single_distance = None
         else:
             return Rc.IVPARAM, ()
         return Rc.OK, ()
@@ -411,6 +555,7 @@ class TotalStationEmulator(ByteEmulator):
         if not self.measuring and self._single_distance is not None:
             hz, v, _ = _angles(noisy)
             noisy = _from_angles(hz, v, self._single_distance)
+        noisy = self._edm(noisy)
         rc = Rc.OK
         if self.prism_speed_m_s > self.model.degraded_speed_m_s:
             rc = Rc.TMC_ACCURACY_GUARANTEE
@@ -424,8 +569,7 @@ class TotalStationEmulator(ByteEmulator):
         self._ints(req, 2)
         rc, p = self._measure()
         t = self.time_ms() if rc in (Rc.OK, Rc.TMC_ACCURACY_GUARANTEE) else self._last_time()
-        f = self.precision
-        enh = tuple(format_float(float(x), f) for x in p)
+        enh = tuple(self._f(x) for x in self._coordinates(p))
         return rc, (*enh, str(t), *enh, str(t))
 
     def _last_time(self) -> int:
@@ -434,22 +578,206 @@ class TotalStationEmulator(ByteEmulator):
     def _get_simple(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
         self._ints(req, 2)
         rc, p = self._measure()
-        hz, v, s = _angles(p)
-        f = self.precision
-        return rc, (format_float(hz, f), format_float(v, f), format_float(s, f))
+        hz, v, s = self._reading(p)
+        return rc, (self._f(hz), self._f(v), self._f(s))
 
     def _get_full(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
         self._ints(req, 2)
         rc, p = self._measure()
-        hz, v, s = _angles(p)
-        f = self.precision
-        return rc, (
-            format_float(hz, f),
-            format_float(v, f),
-            format_float(1.5e-6, f),
-            format_float(0.0, f),
-            format_float(0.0, f),
-            format_float(1.0e-5, f),
-            format_float(s, f),
-            format_float(20.0, f),
+        hz, v, s = self._reading(p)
+        f = self._f
+        return rc, (f(hz), f(v), f(1.5e-6), f(0.0), f(0.0), f(1.0e-5), f(s), f(20.0))
+
+    # ------------------------------------------------------------------ station set-up
+
+    def _edm(self, rel: Vec) -> Vec:
+        """What the EDM makes of a prism at ``rel``: the configured prism constant is added
+        to a raw distance that already includes the mounted prism's own."""
+        d = float(np.linalg.norm(rel))
+        if d == 0.0:
+            return rel
+        out: Vec = rel * (d + self.prism_corr_m - self.model.prism_constant_m) / d
+        return out
+
+    def _coordinates(self, rel: Vec) -> tuple[float, float, float]:
+        """E, N, H as the instrument reports them for a measured vector in the site's axes."""
+        c, s = math.cos(self.orientation_rad), math.sin(self.orientation_rad)
+        e0, n0, h0 = self.station_enh
+        return (
+            e0 + c * float(rel[0]) + s * float(rel[1]),
+            n0 - s * float(rel[0]) + c * float(rel[1]),
+            h0 + self.instrument_height_m + float(rel[2]) - self.reflector_height_m,
         )
+
+    def _reading(self, d: Vec) -> tuple[float, float, float]:
+        """Hz, V and slope distance as read in the present face and orientation."""
+        hz, v, s = _angles(d)
+        hz = (hz + self.orientation_rad) % math.tau
+        if self.face == 1:
+            hz, v = (hz + math.pi) % math.tau, math.tau - v
+        return hz, v, s
+
+    def _pointing(self) -> Vec:
+        """Where the telescope points (a unit vector); north, horizontal, before any aiming."""
+        if self.aim is None or not np.any(self.aim):
+            return np.array([0.0, 1.0, 0.0])
+        out: Vec = self.aim / float(np.linalg.norm(self.aim))
+        return out
+
+    def _set_station(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        e0, n0, h0, hi = self._floats(req, 4)
+        self.station_enh = (e0, n0, h0)
+        self.instrument_height_m = hi
+        return Rc.OK, ()
+
+    def _get_station(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        self._floats(req, 0)
+        values = (*self.station_enh, self.instrument_height_m)
+        return Rc.OK, tuple(self._f(x) for x in values)
+
+    def _set_height(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        (ht,) = self._floats(req, 1)
+        self.reflector_height_m = ht
+        return Rc.OK, ()
+
+    def _set_orientation(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        (hz,) = self._floats(req, 1)
+        raw_hz = _angles(self._pointing())[0]
+        if self.face == 1:
+            raw_hz += math.pi
+        self.orientation_rad = (hz - raw_hz) % math.tau
+        return Rc.OK, ()
+
+    def _set_prism_corr(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        (corr,) = self._floats(req, 1)
+        if abs(corr) > 0.9999:
+            return Rc.IVPARAM, ()
+        self.prism_corr_m = corr
+        return Rc.OK, ()
+
+    def _set_prism_type(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        (kind,) = self._ints(req, 1)
+        if kind not in PRISM_CONSTANTS_M:
+            return Rc.IVPARAM, ()
+        self.prism_type = kind
+        self.prism_corr_m = PRISM_CONSTANTS_M[kind]
+        return Rc.OK, ()
+
+    # ------------------------------------------------------------------ angles and distances
+
+    def _angle_values(self) -> tuple[float, float]:
+        hz, v, _ = self._reading(self._pointing())
+        return hz, v
+
+    def _get_angle1(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        self._ints(req, 1)
+        hz, v = self._angle_values()
+        t = str(self.time_ms())
+        f = self._f
+        return Rc.OK, (f(hz), f(v), f(1.5e-6), t, f(0.0), f(0.0), f(1.0e-5), t, str(self.face))
+
+    def _get_angle5(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        self._ints(req, 1)
+        hz, v = self._angle_values()
+        return Rc.OK, (self._f(hz), self._f(v))
+
+    def _measured_reading(self) -> tuple[int, tuple[float, float, float]]:
+        """One distance measurement through the tracking model, as Hz, V, slope distance;
+        the telescope's angles and a zero distance when there is none."""
+        rc, p = self._measure()
+        if rc not in (Rc.OK, Rc.TMC_ACCURACY_GUARANTEE):
+            hz, v = self._angle_values()
+            return rc, (hz, v, 0.0)
+        return rc, self._reading(p)
+
+    def _quick_dist(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        self._floats(req, 0)
+        self.measuring = True  # QuickDist leaves the EDM tracking
+        rc, (hz, v, s) = self._measured_reading()
+        return rc, (self._f(hz), self._f(v), self._f(s))
+
+    def _get_simple_coord(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        self._ints(req, 2)
+        rc, p = self._measure()
+        return rc, tuple(self._f(x) for x in self._coordinates(p))
+
+    def _meas_distance_angle(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        (mode,) = self._ints(req, 1)
+        if not 0 <= mode <= 6:
+            return Rc.IVPARAM, ()
+        if mode == 5:  # CLEAR
+            self.measuring, self._single_distance = False, None
+        elif mode == 6:  # STOP_TRK
+            self.measuring = False
+        elif mode >= 2:  # DEF_DIST, TRK_DIST, RTRK_DIST: ATR fine-adjusts first
+            if self.atr_on and self._target_in_window(2 * ATR_FIELD_RAD):
+                self.aim = self._rel()
+            if mode == 2:
+                self.measuring = False
+                if self._target_under_crosshair():
+                    self._single_distance = _angles(self._rel())[2]
+                else:
+                    self._single_distance = None
+            else:
+                self.measuring = True
+        if mode in (2, 3, 4):
+            rc, (hz, v, s) = self._measured_reading()
+        else:
+            (hz, v), s, rc = self._angle_values(), 0.0, Rc.OK
+        return rc, (self._f(hz), self._f(v), self._f(s), str(mode))
+
+    def _target_in_window(self, width_rad: float) -> bool:
+        """The prism is visible within ``width_rad`` / 2 of where the telescope points."""
+        return self.visible() and _angle_between(self._pointing(), self._rel()) <= width_rad / 2
+
+    # ------------------------------------------------------------------ motors
+
+    def _aut_search(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        hz_area, v_area, _ = self._floats(req, 3)
+        if hz_area < 0 or v_area < 0:
+            return Rc.IVPARAM, ()
+        if not self.atr_on:
+            return Rc.AUT_NOT_ENABLED, ()
+        if not self._target_in_window(max(hz_area, v_area, 2 * ATR_FIELD_RAD)):
+            return Rc.AUT_NO_TARGET, ()
+        self.aim = self._rel()
+        return Rc.OK, ()
+
+    def _make_positioning(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        hz, v, pos_mode, atr_mode, _ = self._floats(req, 5)
+        if not 0 <= v <= math.tau or pos_mode not in (0, 1) or atr_mode not in (0, 1):
+            return Rc.IVPARAM, ()
+        self.face = 1 if v > math.pi else 0
+        raw_hz = hz - self.orientation_rad - (math.pi if self.face == 1 else 0.0)
+        raw_v = math.tau - v if self.face == 1 else v
+        self.aim = _from_angles(raw_hz, raw_v, 1.0)
+        self._release_lock()
+        if atr_mode == 1:
+            if not self._target_in_window(2 * ATR_FIELD_RAD):
+                return Rc.AUT_NO_TARGET, ()
+            self.aim = self._rel()
+        return Rc.OK, ()
+
+    def _change_face(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        pos_mode, atr_mode, _ = self._floats(req, 3)
+        if pos_mode not in (0, 1) or atr_mode not in (0, 1):
+            return Rc.IVPARAM, ()
+        self.aim = self._pointing()
+        self.face ^= 1
+        self._release_lock()
+        if atr_mode == 1:
+            if not self._target_in_window(2 * ATR_FIELD_RAD):
+                return Rc.AUT_NO_TARGET, ()
+            self.aim = self._rel()
+        return Rc.OK, ()
+
+    def _release_lock(self) -> None:
+        self.lock_status = UNLOCKED
+
+    # ------------------------------------------------------------------ system
+
+    def _get_datetime(self, req: GeoComRequest) -> tuple[int, tuple[str, ...]]:
+        self._floats(req, 0)
+        now = self.model.clock()
+        fields_ = (now.month, now.day, now.hour, now.minute, now.second)
+        return Rc.OK, (str(now.year), *(f"'{b:02X}'" for b in fields_))
