@@ -76,13 +76,27 @@ class Ram(IntEnum):
     ACCELERATION_RATIO = 8
     MAX_ACCELERATION_TIME = 9
     DEAD_ZONE = 10
+    SATURATOR_OFFSET = 11
+    SATURATOR_SLOPE = 12
+    PWM_OFFSET = 14
+    MIN_PWM = 15
     MAX_PWM = 16
     OVERLOAD_PWM_THRESHOLD = 18
     MIN_POSITION = 20
     MAX_POSITION = 22
+    POSITION_KP = 24
+    POSITION_KD = 26
+    POSITION_KI = 28
+    POSITION_FEEDFORWARD_1ST_GAIN = 30
+    POSITION_FEEDFORWARD_2ND_GAIN = 32
+    LED_BLINK_PERIOD = 38
+    ADC_FAULT_CHECK_PERIOD = 39
+    PACKET_GARBAGE_CHECK_PERIOD = 40
+    STOP_DETECTION_PERIOD = 41
     OVERLOAD_DETECTION_PERIOD = 42
     STOP_THRESHOLD = 43
     INPOSITION_MARGIN = 44
+    CALIBRATION_DIFFERENCE = 47
     STATUS_ERROR = 48
     STATUS_DETAIL = 49
     TORQUE_CONTROL = 52
@@ -101,6 +115,10 @@ class Ram(IntEnum):
 
 EEP_RAM_OFFSET = 6
 """EEP address = RAM address + 6 for the mirrored registers."""
+EEP_READ_ONLY = range(0, 4)
+"""EEP 0–3: model number and firmware version, read only."""
+MAX_READ_LENGTH = MAX_SIZE - 11
+"""Most register bytes one read ACK can carry (223 − header, addr, len, two status bytes)."""
 
 
 class AckPolicy(IntEnum):
@@ -294,7 +312,7 @@ class RegisterRead:
 
     def to_packet(self) -> Packet:
         _byte("address", self.addr)
-        if not 1 <= self.length <= MAX_SIZE - 11:
+        if not 1 <= self.length <= MAX_READ_LENGTH:
             raise HerkulexCodecError(f"read length {self.length} out of range")
         return Packet(self.pid, self.command, bytes((self.addr, self.length)))
 

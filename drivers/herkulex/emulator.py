@@ -18,6 +18,32 @@ Stepping: the emulator is a World participant — ``world.add(emulator)`` and th
 HIL launcher's physics loop calls :meth:`HerkulexEmulator.step` (100 Hz). It
 writes each servo's position (rad) and velocity (rad/s) into ``world.joint(name)``.
 Its :meth:`run` does nothing periodic.
+
+Registers as the DRS-0101/0201 manual gives them: the factory EEP holds the manual's
+defaults (ID 0xFD, gains Kp 0x01B8 / Kd 0x1F40 / Ki 0, periods, PWM and position
+limits); EEP 0–3 (model, version) are read only: a write there changes nothing and sets
+INVALID_PACKET with the register-range detail, as a write past the map does. ROLLBACK
+restores the factory EEP, including ID 0xFD unless its ID-skip flag is set (and the baud
+rate unless its baud-skip flag is set); like every EEP change it takes effect at the
+next REBOOT, when RAM 0–47 are loaded from EEP 6–53 and the servo answers to its new ID.
+The calibrated position (RAM 58) of the 10-bit models carries the upper bits 0x6000 the
+real servos set (the captures read 0x62xx/0x63xx); a client must mask them with the
+model's ``position_mask``.
+
+Deliberate simplifications:
+
+* The DRS-0402's factory gains and periods are taken as the DRS-0101's (the manual at
+  hand lists the 0101/0201 values); its position range is its own.
+* The gains, the dead zone and the saturator are stored and read back but do not shape
+  the dynamics: the shaft follows its desired trajectory with a first-order lag (above),
+  which is what the arm controller and its tests need.
+* The meaning of the calibrated position's upper bits is not documented; the emulator
+  sets them whatever the torque state (the captures were taken with the torque on).
+* A read past the end of a map (the manual does not say what the servo answers) sets
+  the register-range detail and answers zeros, cut to what one ACK can carry
+  (212 bytes); a reply that cannot be encoded is counted in ``replies_unencodable``.
+* Two servos given the same ID (two ROLLBACKs without the ID skip) both execute what is
+  sent to that ID, but only one answers: the real chain would garble the two replies.
 """
 
 from __future__ import annotations
@@ -33,7 +59,10 @@ from drivers.herkulex.codec import (
     BROADCAST_ID,
     DRS_0101,
     EEP_RAM_OFFSET,
+    EEP_READ_ONLY,
     EEP_SIZE,
+    FACTORY_ID,
+    MAX_READ_LENGTH,
     RAM_SIZE,
     TICK_S,
     Ack,
@@ -95,33 +124,53 @@ _LATCHED_DETAIL = (
 )
 
 
-def _factory_eep(model: ServoModel, pid: int) -> bytearray:
-    """The EEP map as a servo leaves the factory (emulator's defaults where the manual is vague)."""
+CALIBRATED_POSITION_FLAGS_10BIT = 0x6000
+"""Upper bits a DRS-0101/0201 sets in its calibrated position (captures: 0x621F)."""
+
+
+def factory_eep(model: ServoModel, pid: int = FACTORY_ID) -> bytearray:
+    """The EEP map as a servo leaves the factory: the DRS-0101/0201 manual's defaults."""
     e = bytearray(EEP_SIZE)
     e[0:2] = b"\x01\x01" if model.max_count == 1023 else b"\x04\x02"
     e[2:4] = b"\x00\x01"
     e[4] = 0x10  # 115200 baud
     r = EEP_RAM_OFFSET
+
+    def put16(addr: int, value: int) -> None:
+        e[r + addr : r + addr + 2] = value.to_bytes(2, "little")
+
     e[r + Ram.ID] = pid
     e[r + Ram.ACK_POLICY] = AckPolicy.READS
     e[r + Ram.ALARM_LED_POLICY] = 0x7F
     e[r + Ram.TORQUE_POLICY] = 0x35
-    e[r + Ram.MAX_TEMPERATURE] = 0xDF
+    e[r + Ram.MAX_TEMPERATURE] = 0xDE
     e[r + Ram.MIN_VOLTAGE] = 0x5B
     e[r + Ram.MAX_VOLTAGE] = 0x89
-    e[r + Ram.ACCELERATION_RATIO] = 25
+    e[r + Ram.ACCELERATION_RATIO] = 0x19
     e[r + Ram.MAX_ACCELERATION_TIME] = 0x2D
-    e[r + Ram.DEAD_ZONE] = 0
-    e[r + Ram.MAX_PWM : r + Ram.MAX_PWM + 2] = (1023).to_bytes(2, "little")
-    e[r + Ram.OVERLOAD_PWM_THRESHOLD : r + Ram.OVERLOAD_PWM_THRESHOLD + 2] = (900).to_bytes(
-        2, "little"
-    )
-    lo, hi = (21, 1002) if model.max_count == 1023 else (1000, 31767)
-    e[r + Ram.MIN_POSITION : r + Ram.MIN_POSITION + 2] = lo.to_bytes(2, "little")
-    e[r + Ram.MAX_POSITION : r + Ram.MAX_POSITION + 2] = hi.to_bytes(2, "little")
-    e[r + Ram.OVERLOAD_DETECTION_PERIOD] = 150  # 1.68 s
-    e[r + Ram.STOP_THRESHOLD] = 3
-    e[r + Ram.INPOSITION_MARGIN] = 3 if model.max_count == 1023 else 35
+    e[r + Ram.DEAD_ZONE] = 0x00
+    e[r + Ram.SATURATOR_OFFSET] = 0x00
+    put16(Ram.SATURATOR_SLOPE, 0x0000)
+    e[r + Ram.PWM_OFFSET] = 0x00
+    e[r + Ram.MIN_PWM] = 0x00
+    put16(Ram.MAX_PWM, 0x03FF)
+    put16(Ram.OVERLOAD_PWM_THRESHOLD, 0x03FE)
+    lo, hi = (0x0015, 0x03EA) if model.max_count == 1023 else (1000, 31767)
+    put16(Ram.MIN_POSITION, lo)
+    put16(Ram.MAX_POSITION, hi)
+    put16(Ram.POSITION_KP, 0x01B8)
+    put16(Ram.POSITION_KD, 0x1F40)
+    put16(Ram.POSITION_KI, 0x0000)
+    put16(Ram.POSITION_FEEDFORWARD_1ST_GAIN, 0x0000)
+    put16(Ram.POSITION_FEEDFORWARD_2ND_GAIN, 0x0000)
+    e[r + Ram.LED_BLINK_PERIOD] = 0x2D
+    e[r + Ram.ADC_FAULT_CHECK_PERIOD] = 0x2D
+    e[r + Ram.PACKET_GARBAGE_CHECK_PERIOD] = 0x12
+    e[r + Ram.STOP_DETECTION_PERIOD] = 0x1B
+    e[r + Ram.OVERLOAD_DETECTION_PERIOD] = 0x96  # 1.68 s
+    e[r + Ram.STOP_THRESHOLD] = 0x03
+    e[r + Ram.INPOSITION_MARGIN] = 0x03 if model.max_count == 1023 else 35
+    e[r + Ram.CALIBRATION_DIFFERENCE] = 0x00
     return e
 
 
@@ -155,8 +204,16 @@ class ServoSim:
 
     def __post_init__(self) -> None:
         if not self.eep:
-            self.eep = _factory_eep(self.model, self.pid)
+            self.eep = factory_eep(self.model, self.pid)
         self.load_ram()
+
+    def write_eep(self, addr: int, data: bytes) -> None:
+        """An EEP write; the read-only bytes 0–3 stay and the register-range detail is set."""
+        for i, b in enumerate(data):
+            if addr + i in EEP_READ_ONLY:
+                self.raise_error(StatusError.INVALID_PACKET, StatusDetail.REGISTER_RANGE)
+                continue
+            self.eep[addr + i] = b
 
     # --- registers
     def load_ram(self) -> None:
@@ -349,7 +406,8 @@ class ServoSim:
         self.ram[Ram.STATUS_DETAIL] = detail
         self.ram[Ram.TICK] = int(self.time_s / TICK_S) & 0xFF
         pos = round(self.position)
-        self._put16(Ram.CALIBRATED_POSITION, pos)
+        flags = CALIBRATED_POSITION_FLAGS_10BIT if self.model.position_mask == 0x03FF else 0
+        self._put16(Ram.CALIBRATED_POSITION, (max(0, pos) & self.model.position_mask) | flags)
         self._put16(Ram.ABSOLUTE_POSITION, pos)
         self._put16(Ram.DIFFERENTIAL_POSITION, round(self.velocity * TICK_S), signed=True)
         self._put16(Ram.PWM, self.pwm, signed=True)
@@ -386,11 +444,14 @@ class HerkulexEmulator(ByteEmulator):
     ) -> None:
         super().__init__(rng)
         self.faults = HerkulexFaults()
-        self.servos = {s.pid: s for s in servos}
+        self.chain = list(servos)
+        """Every servo on the chain, in order (two may share an ID after a ROLLBACK)."""
+        self.servos = {s.pid: s for s in self.chain}
         self.world = world
         self._local: dict[str, _FreeJoint] = {}
         self.reader = PacketReader()
         self.requests_seen = 0
+        self.replies_unencodable = 0
         for sim in self.servos.values():
             sim.initialise(self._joint(world, sim.joint))
 
@@ -423,16 +484,13 @@ class HerkulexEmulator(ByteEmulator):
         super().send(frame)
 
     def _targets(self, pid: int) -> list[ServoSim]:
-        if pid == BROADCAST_ID:
-            return list(self.servos.values())
-        s = self.servos.get(pid)
-        return [s] if s is not None else []
+        return [s for s in self.chain if pid in (BROADCAST_ID, s.pid)]
 
     def _handle(self, packet: Packet) -> None:
         targets = self._targets(packet.pid)
         # Jogs are addressed by the entries' IDs, whatever the packet's pID.
         if packet.cmd in (Command.I_JOG, Command.S_JOG):
-            targets = list(self.servos.values())
+            targets = list(self.chain)
         if not targets:
             return
         try:
@@ -448,17 +506,27 @@ class HerkulexEmulator(ByteEmulator):
         if isinstance(msg, ReadAck | Ack):
             return  # another servo's reply echoed on the chain
         unicast = packet.pid != BROADCAST_ID
+        answered = False
         for s in targets:
             policy = s.ram[Ram.ACK_POLICY]  # as it was when the request arrived
+            pid_before = s.pid
             reply = self._execute(s, msg)
-            if reply is not None and unicast and s.pid == packet.pid:
+            if reply is not None and unicast and pid_before == packet.pid and not answered:
                 is_read = isinstance(msg, RegisterRead)
                 if (
                     isinstance(msg, Stat)
                     or (is_read and policy >= AckPolicy.READS)
                     or policy >= AckPolicy.ALWAYS
                 ):
-                    self.send(reply.to_bytes())
+                    answered = True
+                    try:
+                        frame = reply.to_bytes()
+                    except HerkulexCodecError:
+                        self.replies_unencodable += 1
+                        continue
+                    self.send(frame)
+        if isinstance(msg, Reboot):
+            self.servos = {s.pid: s for s in self.chain}
 
     def _execute(self, s: ServoSim, msg: object) -> ReadAck | Ack | None:
         if isinstance(msg, RegisterRead):
@@ -466,7 +534,8 @@ class HerkulexEmulator(ByteEmulator):
             if msg.addr + msg.length > size:
                 s.raise_error(StatusError.INVALID_PACKET, StatusDetail.REGISTER_RANGE)
                 err, det = s.status()
-                return ReadAck(s.pid, msg.addr, bytes(msg.length), err, det, msg.memory)
+                n = min(msg.length, MAX_READ_LENGTH)
+                return ReadAck(s.pid, msg.addr, bytes(n), err, det, msg.memory)
             mem = s.ram if msg.memory == "ram" else s.eep
             err, det = s.status()
             return ReadAck(
@@ -479,7 +548,7 @@ class HerkulexEmulator(ByteEmulator):
             elif msg.memory == "ram":
                 s.write_ram(msg.addr, msg.data)
             else:
-                s.eep[msg.addr : msg.addr + len(msg.data)] = msg.data
+                s.write_eep(msg.addr, msg.data)
             return Ack(s.pid, msg.command, *s.status())
         if isinstance(msg, IJog):
             for e in msg.entries:
@@ -494,15 +563,17 @@ class HerkulexEmulator(ByteEmulator):
         if isinstance(msg, Stat):
             return Ack(s.pid, Command.STAT, *s.status())
         if isinstance(msg, Rollback):
-            keep_id, keep_baud = s.eep[EEP_RAM_OFFSET], s.eep[4]
-            s.eep[:] = _factory_eep(s.model, s.pid)
+            keep_id, keep_baud = s.eep[EEP_RAM_OFFSET + Ram.ID], s.eep[4]
+            s.eep[:] = factory_eep(s.model)
             if msg.skip_id:
-                s.eep[EEP_RAM_OFFSET] = keep_id
+                s.eep[EEP_RAM_OFFSET + Ram.ID] = keep_id
             if msg.skip_baud:
                 s.eep[4] = keep_baud
             return Ack(s.pid, Command.ROLLBACK, *s.status())
         if isinstance(msg, Reboot):
+            reply = Ack(s.pid, Command.REBOOT, 0, 0)
             s.load_ram()
+            s.pid = s.ram[Ram.ID]
             s.hold()
-            return Ack(s.pid, Command.REBOOT, 0, 0)
+            return reply
         return None
