@@ -21,12 +21,27 @@ from the world's vehicle and joints, against the defects of the world's pipes).
 Fault switches beyond the common ones: ``probe_unplugged`` (the board answers with
 SENSOR_FAULT latched and VALID clear, its counter stops) and ``probe_noise`` (the
 standard deviation of Gaussian noise added to each reading).
+
+The bus rules of spec §2–§5, as the firmware applies them: SYNC_GOAL is executed only
+when broadcast (sent to a board's own address it is refused with NAK BAD_VALUE, and an
+absent board's address moves nobody); SET_ADDRESS accepts 0x01–0xEF and the factory
+0xF0 (NAK BAD_VALUE for the reserved 0x00 and 0xF1–0xFF, or an address already on the
+chain) and is unicast only (broadcast, every board ignores it: it would give them all
+one address); a gap longer than ``inter_byte_timeout_s`` (2 ms) inside a frame abandons
+it and latches RX_ERROR on every board; RX_ERROR is latched by what the spec lists (a bad
+CRC, a bad length, a timing gap), not by an unknown command or a bad value, which are
+answered with their NAK only.
+
+Deliberate simplification: the inter-byte gap is judged between the chunks the port
+hands to :meth:`MicroServoEmulator.feed` (a host writes a frame in one write, which a pty
+delivers whole); bytes within one chunk are taken as back to back.
 """
 
 from __future__ import annotations
 
 import math
 import random
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -34,7 +49,9 @@ from drivers.common.emulator import ByteEmulator, FaultSwitches
 from drivers.herkulex.emulator import JointLike, JointStore
 from drivers.microservo.codec import (
     BROADCAST,
+    FACTORY_ADDRESS,
     LATCHED,
+    MAX_ADDRESS,
     PROTOCOL_MAJOR,
     PROTOCOL_MINOR,
     TORQUE_FAULTS,
@@ -72,6 +89,14 @@ from drivers.microservo.codec import (
 
 FIRMWARE_VERSION = 0x0100
 PROBE_FIRMWARE_VERSION = 0x0101
+INTER_BYTE_TIMEOUT_S = 0.002
+"""Spec §2: a gap longer than this inside a frame abandons it."""
+
+
+def assignable_address(addr: int) -> bool:
+    """Spec §3: a board's address is 0x01–0xEF, or the factory 0xF0."""
+    return 1 <= addr <= MAX_ADDRESS or addr == FACTORY_ADDRESS
+
 
 ProbeSense = Callable[[], tuple[float, bool]]
 """What the probe head senses now: (reading 0…1, in contact)."""
@@ -308,8 +333,13 @@ class MicroServoEmulator(ByteEmulator):
         world: JointStore | None = None,
         rng: random.Random | None = None,
         probe: ProbeSim | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(rng)
+        self.clock = clock
+        self.inter_byte_timeout_s = INTER_BYTE_TIMEOUT_S
+        self._last_rx_s: float | None = None
+        self.frames_abandoned = 0
         self.faults: MicroServoFaults = MicroServoFaults()
         self.probe = probe
         self.servos = {s.addr: s for s in servos}
@@ -336,16 +366,34 @@ class MicroServoEmulator(ByteEmulator):
         if self.probe is not None:
             self.probe.step(dt_s, self.faults, self.rng)
 
+    def _address_free(self, new_addr: int, own: int) -> bool:
+        if not assignable_address(new_addr):
+            return False
+        return new_addr == own or new_addr not in self._addresses()
+
     def _addresses(self) -> set[int]:
         return set(self.servos) | ({self.probe.addr} if self.probe is not None else set())
 
+    def _rx_error_everywhere(self) -> None:
+        for s in self.servos.values():  # every board hears the line
+            s.latched |= Status.RX_ERROR
+        if self.probe is not None:
+            self.probe.latched |= Status.RX_ERROR
+
     def feed(self, data: bytes) -> None:
+        now = self.clock()
+        if (
+            len(self.reader)
+            and self._last_rx_s is not None
+            and now - self._last_rx_s > self.inter_byte_timeout_s
+        ):
+            self.reader.flush()  # the frame in progress is abandoned
+            self.frames_abandoned += 1
+            self._rx_error_everywhere()
+        self._last_rx_s = now
         for item in self.reader.feed(data):
             if isinstance(item, BadCrc):
-                for s in self.servos.values():  # every board hears the line
-                    s.latched |= Status.RX_ERROR
-                if self.probe is not None:
-                    self.probe.latched |= Status.RX_ERROR
+                self._rx_error_everywhere()
             elif isinstance(item, Frame) and not item.is_reply:
                 self.requests_seen += 1
                 self._handle(item)
@@ -358,7 +406,8 @@ class MicroServoEmulator(ByteEmulator):
         except (UnknownCommand, BadLength, MicroServoCodecError) as exc:
             board = target if target is not None else probe
             if board is not None:
-                board.latched |= Status.RX_ERROR
+                if isinstance(exc, BadLength):
+                    board.latched |= Status.RX_ERROR  # spec §6: bad length; not the others
                 reason = (
                     NakReason.UNKNOWN_COMMAND
                     if isinstance(exc, UnknownCommand)
@@ -367,6 +416,15 @@ class MicroServoEmulator(ByteEmulator):
                     else NakReason.BAD_VALUE
                 )
                 self._reply(Nak(frame.addr, board.status, frame.command, reason, frame.seq))
+            return
+        if isinstance(msg, SyncGoal) and frame.addr != BROADCAST:
+            # broadcast only (spec §5): a board addressed by it refuses it, as a unicast
+            # request always gets one reply; nobody moves
+            board_ = target if target is not None else probe
+            if board_ is not None:
+                self._reply(
+                    Nak(frame.addr, board_.status, Cmd.SYNC_GOAL, NakReason.BAD_VALUE, frame.seq)
+                )
             return
         if probe is not None:
             probe_reply = self._execute_probe(probe, msg)
@@ -380,7 +438,9 @@ class MicroServoEmulator(ByteEmulator):
                     s.set_goal(goal_u / 1e6, msg.playtime_ms / 1000)
             return
         if frame.addr == BROADCAST:
-            for s in self.servos.values():
+            if isinstance(msg, SetAddress):
+                return  # unicast only: it would give every board the same address
+            for s in list(self.servos.values()):
                 self._execute(s, msg)
             if self.probe is not None and isinstance(msg, ClearFaults):
                 self.probe.latched &= ~LATCHED
@@ -416,7 +476,7 @@ class MicroServoEmulator(ByteEmulator):
         if isinstance(msg, Stop):
             return StatusReply(p.addr, Cmd.STOP, p.status, seq)
         if isinstance(msg, SetAddress):
-            if msg.new_addr in self._addresses() and msg.new_addr != p.addr:
+            if not self._address_free(msg.new_addr, p.addr):
                 return Nak(p.addr, p.status, Cmd.SET_ADDRESS, NakReason.BAD_VALUE, seq)
             reply = StatusReply(p.addr, Cmd.SET_ADDRESS, p.status, seq)
             p.addr = msg.new_addr
@@ -460,7 +520,7 @@ class MicroServoEmulator(ByteEmulator):
             s.hold()
             return StatusReply(s.addr, Cmd.STOP, s.status, seq)
         if isinstance(msg, SetAddress):
-            if msg.new_addr in self._addresses() and msg.new_addr != s.addr:
+            if not self._address_free(msg.new_addr, s.addr):
                 return Nak(s.addr, s.status, Cmd.SET_ADDRESS, NakReason.BAD_VALUE, seq)
             reply = StatusReply(s.addr, Cmd.SET_ADDRESS, s.status, seq)
             del self.servos[s.addr]
