@@ -75,7 +75,9 @@ class BaseState(enum.IntEnum):
     """Emergency stop latched; only ENABLE clears it."""
 
 
-class TelemetryFlag(enum.IntFlag):
+class TelemetryFlag(enum.IntFlag, boundary=enum.KEEP):
+    """Bits a later minor version adds are kept (and ignored by this host)."""
+
     NONE = 0
     AT_ARRAY_END = 0x01
     """The base is stopped against an end of the array it rolls on."""
@@ -209,6 +211,8 @@ class Pong:
 
 
 _TELEMETRY = struct.Struct("<IhhhhHBBBBB")
+TELEMETRY_PAYLOAD_LEN = _TELEMETRY.size
+"""19 bytes in v1.0; the whole frame is 5 + 19 + 2 = 26 bytes."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,14 +256,18 @@ class Telemetry:
 
     @classmethod
     def parse(cls, data: bytes) -> Telemetry:
-        _expect_len(cls.TYPE, data, _TELEMETRY.size)
-        t, v, g, vc, gc, mv, state, flags, se, sd, seq = _TELEMETRY.unpack(data)
+        """The 19-byte v1.0 payload; a longer one (a later 1.x board) has its tail ignored,
+        and flag bits this version does not know are kept, as the spec's versioning says."""
+        if len(data) < _TELEMETRY.size:
+            raise _BadLength(
+                f"TELEMETRY payload is {len(data)} bytes, expected at least {_TELEMETRY.size}",
+                data,
+            )
+        t, v, g, vc, gc, mv, state, flags, se, sd, seq = _TELEMETRY.unpack_from(data)
         try:
             st = BaseState(state)
         except ValueError as exc:
             raise RollingBaseCodecError(f"unknown base state {state}", data) from exc
-        if flags & ~0x0F:
-            raise RollingBaseCodecError(f"unknown telemetry flags 0x{flags:02x}", data)
         return cls(t, v, g, vc, gc, mv, st, TelemetryFlag(flags), se, sd, seq)
 
 

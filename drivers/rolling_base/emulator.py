@@ -10,6 +10,14 @@ While the vehicle rests on an array the base moves it with the tricycle model
 (Eq. 1–3) in that array's frame {P_i}; it stops at the array's ends (and says so);
 in the air the rollers spin freely and move nothing. The world reaches it through
 :class:`RollingWorld`, which ``pipebotd.hil.world.World`` satisfies.
+
+Protocol details the spec settles and the board follows: a board→host type (ACK, PONG,
+TELEMETRY) or any unknown type sent to the board is answered UNKNOWN_TYPE, whatever its
+payload; DISABLE during an emergency stop is acknowledged and leaves ESTOP latched (only
+ENABLE clears it); telemetry is the 19-byte v1.0 payload.
+
+Deliberate simplification: the supply voltage is a constant (``supply_mv``), so
+SUPPLY_LOW is never set; no scenario drains the base's battery.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ from drivers.rolling_base.codec import (
     Frame,
     FrameBuffer,
     MalformedMessage,
+    MsgType,
     Payload,
     Ping,
     Pong,
@@ -49,6 +58,10 @@ Vec = npt.NDArray[np.float64]
 
 TELEMETRY_HZ = 50.0
 FIRMWARE_BUILD = 0x0103
+BOARD_TYPES = frozenset(
+    {MsgType.PING, MsgType.ENABLE, MsgType.DISABLE, MsgType.DRIVE, MsgType.ESTOP}
+)
+"""The host→board message types; anything else sent to the board is UNKNOWN_TYPE."""
 
 
 class ArraySpecView(Protocol):
@@ -170,7 +183,10 @@ class RollingBaseEmulator(ByteEmulator):
         for err in errors:
             self.bad_frames_seen += 1
             if isinstance(err, MalformedMessage):
-                self._reply(err.seq, Ack(err.kind, err.reason))
+                # a type the board does not take (a board→host one included) is unknown to
+                # it, whatever its payload
+                known = err.kind in BOARD_TYPES
+                self._reply(err.seq, Ack(err.kind, err.reason if known else Result.UNKNOWN_TYPE))
         for frame in frames:
             self._handle(frame.seq, frame.body)
 
@@ -194,7 +210,8 @@ class RollingBaseEmulator(ByteEmulator):
             self._accept(seq, kind)
             return
         if isinstance(body, Disable):
-            self.state = BaseState.DISABLED
+            if self.state is not BaseState.ESTOP:  # an emergency stop stays latched until ENABLE
+                self.state = BaseState.DISABLED
             self.speed_cmd_m_s = 0.0
             self._accept(seq, kind)
             return
