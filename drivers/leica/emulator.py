@@ -118,7 +118,8 @@ PRISM_CONSTANTS_M = {
 """Leica constants (added to the raw EDM distance) of the BAP_PRISMTYPE values emulated;
 the user-defined types (4–6, 9) and the rest answer GRC_IVPARAM."""
 DEVICE_CLASS_TS50_1 = 651
-"""TPC_DEVICE_CLASS of the Nova TS50/MS50 family, 1\" angle accuracy."""
+"""TPC_DEVICE_CLASS answered for the MS50: the TS50 1\" class (geocompy's list of
+classes has no MS50 entry; the MS50 is the TS50's scanning sibling; an assumption)."""
 CAP_MOTORIZED, CAP_ATR, CAP_EGL, CAP_LASERPLUMB, CAP_REFLESS, CAP_POWERSEARCH = (
     0x4,
     0x8,
@@ -174,7 +175,9 @@ class StationModel:
     geocom_version: tuple[int, int, int] = (3, 0, 0)
     firmware_version: tuple[int, int, int] = (5, 50, 0)
     prism_constant_m: float = PRISM_CONSTANTS_M[PRISM_MINI360]
-    """Leica constant of the mounted prism, the GRZ101 360° mini prism (+30.0 mm)."""
+    """Leica constant of the mounted prism, the GRZ101 360° mini prism: +30.0 mm in Leica's
+    reflector tables (one third-party chart lists it with the GMP101's +17.5 mm; check the
+    instrument's own list before trusting either)."""
     internal_temperature_c: float = 24.5
     battery_percent: int = 87
     power_source: int = 2
