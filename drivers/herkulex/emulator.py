@@ -183,8 +183,11 @@ class ServoSim:
     model: ServoModel = DRS_0101
     tau_s: float = 0.012
     """First-order lag of the shaft behind the desired trajectory."""
-    pwm_full_error_deg: float = 8.0
-    """Tracking error at which the PWM saturates."""
+    pwm_full_error_deg: float = 7.04
+    """Tracking error at which the PWM saturates. With the manual's overload threshold
+    (0x03FE of 0x03FF) the overload timer starts at about 7° of error, where it started
+    when the emulator used a threshold of 900 with 8° (the arm's collision handling and
+    its tests were tuned against that)."""
     eep: bytearray = field(default_factory=bytearray)
     ram: bytearray = field(default_factory=lambda: bytearray(RAM_SIZE))
     position: float = 0.0
