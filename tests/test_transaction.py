@@ -534,14 +534,31 @@ async def test_sustained_silence_is_an_arm_error_within_the_derived_deadline(
         assert 0.3 <= loop.time() - t0 <= a.io.read_deadline_s
 
 
+async def test_bring_up_waits_out_a_chain_silent_at_start_up(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with arm(hil_dir, paper_scenario) as a:
+        a.hx_emu.faults.update({"silent": True})
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.8, a.hx_emu.faults.update, {"silent": False})
+        reading = await a.io.first_reading(5.0)
+        assert not reading.faults and not a.hx.silent
+        # a chain that stays silent is a failed bring-up once the time is up
+        a.ms_emu.faults.update({"silent": True})
+        t0 = loop.time()
+        with pytest.raises(ArmError, match="microservo chain"):
+            await a.io.first_reading(1.5)
+        assert loop.time() - t0 <= 1.5 + a.io.read_deadline_s
+
+
 def test_outer_arm_deadlines_are_never_shorter_than_the_inner_budgets() -> None:
     for timeout_s, retries in ((0.05, 2), (0.02, 0), (0.2, 5)):
         hx = HerkulexBus("/dev/null", request_timeout_s=timeout_s, retries=retries)
         ms = MicroServoBus("/dev/null", request_timeout_s=timeout_s, retries=retries)
         io = ArmIo(hx, ms)
-        per_read = ArmIo.HERKULEX_PER_READ * hx.worst_case_s()
+        per_read = (ArmIo.HERKULEX_PER_READ + 1) * hx.worst_case_s()
         assert io.deadline_s("herkulex", ArmIo.HERKULEX_PER_READ) >= per_read
-        assert io.read_deadline_s >= ArmIo.MICRO_PER_READ * ms.worst_case_s()
+        assert io.read_deadline_s >= (ArmIo.MICRO_PER_READ + 1) * ms.worst_case_s()
         # one request's own budget: every attempt the engine may make, each timeout + guard
         assert hx.worst_case_s() >= (1 + retries) * (timeout_s + hx.txn.guard_s)
         assert io.deadline_s("herkulex", 1) >= 3 * timeout_s
@@ -550,4 +567,4 @@ def test_outer_arm_deadlines_are_never_shorter_than_the_inner_budgets() -> None:
     io = ArmIo(HerkulexBus("/dev/null"), MicroServoBus("/dev/null"))
     assert math.isclose(io.herkulex.worst_case_s(), 0.45)
     assert math.isclose(io.micro.worst_case_s(), 0.35)
-    assert math.isclose(io.read_deadline_s, 4 * 0.45)
+    assert math.isclose(io.read_deadline_s, (4 + 1) * 0.45)

@@ -66,8 +66,10 @@ class ArmIo:
     (:meth:`~drivers.common.transaction.Transactor.worst_case_s`: 0.45 s on the HerkuleX
     chain, 0.35 s on the micro-servo chain at the defaults). A call's deadline on a chain
     is the number of requests it queues there, counting those of the calls running beside
-    it, times that worst case, so it can never cut a request short that the engine would
-    still answer or call silent. ``io_timeout_s`` is only a floor.
+    it, plus one for the event loop's own latency (the engine's bound is in loop time;
+    a loaded loop wakes each of its timers late), times that worst case, so it can never
+    cut a request short that the engine would still answer or call silent.
+    ``io_timeout_s`` is only a floor.
     """
 
     HERKULEX_PER_READ = len(HERKULEX_JOINTS) + 1
@@ -85,7 +87,7 @@ class ArmIo:
     def deadline_s(self, chain: str, requests: int) -> float:
         """The outer deadline for ``requests`` queued on ``chain`` (never below the floor)."""
         bus = self.herkulex if chain == "herkulex" else self.micro
-        return max(self.io_timeout_s, requests * bus.worst_case_s())
+        return max(self.io_timeout_s, (requests + 1) * bus.worst_case_s())
 
     @property
     def read_deadline_s(self) -> float:
@@ -100,6 +102,23 @@ class ArmIo:
         ms = [self.micro.joint_addr(n) for n in MICRO_JOINTS]
         await self._timed(self.herkulex.torque(hx, "on"), "herkulex", len(hx))
         await self._timed(self.micro.torque(ms, "on"), "microservo", len(ms))
+
+    async def first_reading(self, timeout_s: float) -> ArmReading:
+        """Bring-up: torque on and a first reading, a chain silent at start-up given up to
+        ``timeout_s`` to answer, as a port is given time to open. One late or lost reply
+        never needs a second try (the engine retries it); only a chain silent by the
+        engine's rule is tried again (an error the device reports is raised at once), and
+        its fault is raised once time is up."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            try:
+                await self.torque_on()
+                return await self.read()
+            except ArmError as exc:
+                silence = isinstance(exc.__cause__, TimeoutError)  # DeviceTimeout is one
+                if not silence or loop.time() + self.read_deadline_s > deadline:
+                    raise
 
     async def recover(self) -> None:
         """Clear latched servo errors (an overload turns a HerkuleX's torque off) and torque on."""

@@ -340,10 +340,9 @@ class MissionRunner:
     async def _bring_up(self) -> None:
         self._say(f"waiting for the devices (up to {self.opt.connect_timeout_s:.0f} s)")
         await self.dev.wait_connected(self.opt.connect_timeout_s)
-        await self.arm.torque_on()
         await self.dev.base.enable()
         await self.dev.base.command(0.0, 0.0, retry=True)  # a zero resent is still a zero
-        reading = await self.arm.read()
+        reading = await self.arm.first_reading(self.opt.connect_timeout_s)
         frames = rest_frames(self.cfg.arm_control, reading.joints, self.opt.deploy_leg_s)
         if frames is not None:
             self._say("moving the arm to its rest pose")
