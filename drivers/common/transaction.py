@@ -373,7 +373,7 @@ class Transactor(Generic[R]):
             if not self._connected():
                 raise self._not_connected(f"{self.device}: port is not open")
             att = make()
-            if att.matches is not None:
+            if att.matches is not None and self._stale:
                 await self._drain()
             pending: _Pending[R] | None = None
             loop = asyncio.get_running_loop()

@@ -271,26 +271,22 @@ class HerkulexBus(TransactionClient):
 
     async def request(self, request: Request, *, priority: bool = False) -> ReadAck | Ack | None:
         """Send one request; the decoded ACK, or ``None`` when no ACK will come."""
-        return await self.txn.transact(
-            lambda: self._attempt(request),
-            self._decode,
-            what=f"{type(request).__name__} to servo {request.to_packet().pid}",
-            idempotent=isinstance(request, RegisterRead | Stat | RegisterWrite),
-            priority=priority,
-        )
+        idempotent = isinstance(request, RegisterRead | Stat | RegisterWrite)
+        return await self._transact(request, priority, idempotent)
 
-    async def _transact(self, request: Request, priority: bool) -> ReadAck | Ack | None:
-        """One attempt, never retried (an emergency frame repeated by its caller)."""
-        return await self.txn.transact(
-            lambda: self._attempt(request),
-            self._decode,
-            what=f"{type(request).__name__} to servo {request.to_packet().pid}",
-            idempotent=False,
-            priority=priority,
-        )
-
-    def _attempt(self, request: Request) -> Attempt[Packet]:
+    async def _transact(
+        self, request: Request, priority: bool, idempotent: bool = False
+    ) -> ReadAck | Ack | None:
         packet = request.to_packet()
+        return await self.txn.transact(
+            lambda: self._attempt(request, packet),
+            self._decode,
+            what=f"{type(request).__name__} to servo {packet.pid}",
+            idempotent=idempotent,
+            priority=priority,
+        )
+
+    def _attempt(self, request: Request, packet: Packet) -> Attempt[Packet]:
         matches = None
         if self.expects_reply(request):
             want = (packet.pid, packet.cmd + ACK_OFFSET)

@@ -289,19 +289,18 @@ class MicroServoBus(TransactionClient):
     async def _transact(
         self, request: Request, priority: bool, idempotent: bool = False
     ) -> Reply | None:
-        command = request.to_frame().command
+        frame = request.to_frame()
         return await self.txn.transact(
-            lambda: self._attempt(request),
-            lambda f: self._decode(f, command),
-            what=f"{type(request).__name__} to servo {request.to_frame().addr}",
+            lambda: self._attempt(frame),
+            lambda f: self._decode(f, frame.command),
+            what=f"{type(request).__name__} to servo {frame.addr}",
             idempotent=idempotent,
             priority=priority,
         )
 
-    def _attempt(self, request: Request) -> Attempt[Frame]:
+    def _attempt(self, template: Frame) -> Attempt[Frame]:
         seq = self._next_seq()
-        frame = request.to_frame()
-        frame = Frame(frame.addr, frame.ctrl, seq, frame.payload)
+        frame = Frame(template.addr, template.ctrl, seq, template.payload)
         data = frame.to_bytes()
         if frame.addr == BROADCAST:
             # no reply: hold the line while the bytes go out and the boards execute it
