@@ -313,7 +313,7 @@ class Transactor(Generic[R]):
 
     def _late(self, reply: R, why: str) -> None:
         self.late_replies += 1
-        self._event("late_reply", f"{why}: {reply}", "warning")
+        self._event("late_reply", f"{why}: {reply}", "info")  # counted; one is no fault
 
     def fail(self, exc: BaseException, key: Hashable = None) -> None:
         """Fail the pending attempt at once (every one when ``key`` is None, else the one
