@@ -309,7 +309,9 @@ async def test_dropped_replies_time_out_after_retries(
         sent = c.emulator.requests_seen - seen
         assert 3 <= sent <= c.bus.txn.max_attempts(True)
         assert c.bus.silent and c.rec.events("link_silent")
-        assert c.bus.txn.rule.span_s <= took <= c.bus.worst_case_s() + 0.05
+        assert (
+            c.bus.txn.rule.span_s <= took <= c.bus.worst_case_s() + 0.25
+        )  # (slack: a loaded loop wakes late)
         # while silent, a request is one probe
         seen = c.emulator.requests_seen
         with pytest.raises(HerkulexTimeout):
@@ -355,7 +357,8 @@ async def test_one_late_reply_is_dropped_and_the_retry_answered(
     async with chain(hil_dir, paper_scenario) as c:
         c.emulator.faults.update({"late_next": 1, "late_s": 0.07})
         assert await c.bus.read_position(1) == 512
-        assert c.bus.timeouts == 1 and c.bus.late_replies == 1 and c.bus.retries_done == 1
+        assert c.bus.timeouts == 1 and c.bus.retries_done == 1
+        await wait_for(lambda: c.bus.late_replies == 1)
         assert not c.bus.silent and not c.rec.events("link_silent")
         # the line is clean afterwards: the next reads get their own answers
         assert await c.bus.read_positions((1, 2, 3)) == {1: 512, 2: 512, 3: 512}

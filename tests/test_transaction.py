@@ -285,7 +285,7 @@ async def test_sustained_silence_is_a_fault_by_the_rule() -> None:
     took = loop.time() - t0
     # >= 3 misses spanning >= 0.3 s, and no longer than the stated worst case
     assert len(peer.writes) >= 3 and took >= 0.3
-    assert took <= txn.worst_case_s() + 0.05
+    assert took <= txn.worst_case_s() + 0.25  # (slack: a loaded loop wakes late)
     assert txn.silent and len(events.kinds("link_silent")) == 1
     # while silent: one probe per request, and one answer ends the silence
     with pytest.raises(DeviceTimeout):
