@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: dry-run test fuzz lint typecheck bench clean
+.PHONY: dry-run test test-fast test-under-load dry-run-under-load fuzz lint typecheck bench pi-budget clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -20,6 +20,19 @@ test: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -n 2 -q
 
+# The pure tier: no emulator on a pty or UDP, no daemon (tests marked hil are left out).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q -m "not hil"
+
+# The whole suite while two CPU-bound processes compete for the cores.
+test-under-load: $(STAMP)
+	tools/under_load.sh -n 2 $(BIN)/python -m pytest -n 2 -q
+
+# N paper dry-runs in a row (make dry-run-under-load N=5) under the same load.
+N ?= 5
+dry-run-under-load: $(STAMP)
+	tools/under_load.sh -n 2 tools/dry_runs.sh $(N)
+
 fuzz: $(STAMP)
 	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest -n 2 -q $(shell grep -l "from hypothesis" tests/*.py)
 
@@ -30,8 +43,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
+# pi_budget is a sweep of many dry-runs (make pi-budget); _*.py are shared modules.
 bench: $(STAMP)
-	for b in tools/bench/*.py; do $(BIN)/python $$b || exit 1; done
+	for b in tools/bench/[!_]*.py; do [ $$b = tools/bench/pi_budget.py ] || $(BIN)/python $$b || exit 1; done
+
+pi-budget: $(STAMP)
+	$(BIN)/python tools/bench/pi_budget.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

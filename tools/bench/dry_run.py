@@ -26,216 +26,33 @@ Raspberry Pi 3B+ is several times slower than a desktop core, so headroom
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
 import signal
-import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from mcap.reader import make_reader  # noqa: E402
+from _dry_run_common import (
+    ROOT,
+    Track,
+    dist,
+    dry_run_command,
+    pct,
+    read_recording,
+    sample,
+    start_baseline,
+    stop_baseline,
+    verdict,
+)
 
-TICK = os.sysconf("SC_CLK_TCK")
-SAMPLE_S = 0.5
-WINDOW_S = 5.0
 TARGET_P99_MS = 2.0
 TARGET_CPU_PCT = 20.0
 TARGET_RSS_MB = 150.0
-
-# The same measurement as Daemon._loop_lag_monitor, on an otherwise idle loop.
-BASELINE = r"""
-import asyncio, json, signal, sys
-
-async def main(out):
-    loop = asyncio.get_running_loop()
-    stop = asyncio.Event()
-    loop.add_signal_handler(signal.SIGTERM, stop.set)
-    samples = []
-    async def tick(hz=50.0):
-        period = 1.0 / hz
-        next_t = loop.time() + period
-        while True:
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
-            now = loop.time()
-            samples.append(max(0.0, (now - next_t) * 1000.0))
-            next_t += period
-            if next_t < now:
-                next_t = now + period
-    task = asyncio.create_task(tick())
-    await stop.wait()
-    task.cancel()
-    with open(out, "w") as f:
-        json.dump(samples, f)
-
-asyncio.run(main(sys.argv[1]))
-"""
-
-
-# ---- /proc sampling ----------------------------------------------------------------------------
-
-
-def cpu_ticks(pid: int) -> int | None:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = stat[stat.rindex(")") + 2 :].split()
-    return int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15)
-
-
-def mem_kb(pid: int) -> tuple[int, int] | None:
-    try:
-        text = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return None
-    vals = {}
-    for line in text.splitlines():
-        key, _, rest = line.partition(":")
-        if key in ("VmRSS", "VmHWM"):
-            vals[key] = int(rest.split()[0])
-    if "VmRSS" not in vals:
-        return None
-    return vals["VmRSS"], vals.get("VmHWM", vals["VmRSS"])
-
-
-def children(pid: int) -> list[int]:
-    out: list[int] = []
-    try:
-        tasks = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return out
-    for tid in tasks:
-        with contextlib.suppress(OSError):
-            out += [int(c) for c in Path(f"/proc/{pid}/task/{tid}/children").read_text().split()]
-    return out
-
-
-def cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
-@dataclass
-class Track:
-    """CPU and memory samples of one process (and, for the HIL, its descendants)."""
-
-    name: str
-    samples: list[tuple[float, float, int, int]] = field(default_factory=list)
-    """(monotonic s, cpu s, rss kB, hwm kB)"""
-
-    def add(self, t: float, pids: list[int]) -> None:
-        cpu = 0
-        rss = hwm = 0
-        seen = False
-        for p in pids:
-            c, m = cpu_ticks(p), mem_kb(p)
-            if c is None or m is None:
-                continue
-            seen = True
-            cpu += c
-            rss += m[0]
-            hwm += m[1]
-        if seen:
-            self.samples.append((t, cpu / TICK, rss, hwm))
-
-    def report(self, t_from: float | None = None) -> dict[str, float]:
-        s = [x for x in self.samples if t_from is None or x[0] >= t_from]
-        if len(s) < 2:
-            return {}
-        wall = s[-1][0] - s[0][0]
-        mean_pct = 100.0 * (s[-1][1] - s[0][1]) / wall
-        # Each window ends at a sample and starts at the latest sample ≥ WINDOW_S before it.
-        peaks = []
-        j = 0
-        for i in range(len(s)):
-            while j + 1 < i and s[i][0] - s[j + 1][0] >= WINDOW_S:
-                j += 1
-            if s[i][0] - s[j][0] >= WINDOW_S:
-                peaks.append(100.0 * (s[i][1] - s[j][1]) / (s[i][0] - s[j][0]))
-        return {
-            "seconds": wall,
-            "cpu_mean_pct": mean_pct,
-            "cpu_peak5s_pct": max(peaks) if peaks else mean_pct,
-            "rss_mean_mb": statistics.fmean(x[2] for x in s) / 1024,
-            "rss_peak_mb": max(x[3] for x in s) / 1024,
-        }
-
-
-def sample(
-    daemon: subprocess.Popen[bytes], tracks: dict[str, Track], stop: threading.Event
-) -> None:
-    hil: list[int] = []
-    other: list[int] = []
-    while not stop.is_set():
-        t = time.monotonic()
-        if not hil:
-            for c in children(daemon.pid):
-                if "pipebotd.hil.launcher" in cmdline(c):
-                    hil = [c]
-                elif c not in other:
-                    other.append(c)
-        tracks["daemon"].add(t, [daemon.pid])
-        if hil:
-            # Emulator helpers the HIL starts belong to the HIL.
-            tree = list(hil[:1])
-            for p in tree:
-                tree += [c for c in children(p) if c not in tree]
-            hil = tree
-            tracks["hil"].add(t, hil)
-        if other:
-            tracks["other"].add(t, other)
-        stop.wait(max(0.0, SAMPLE_S - (time.monotonic() - t)))
-
-
-# ---- lag figures --------------------------------------------------------------------------------
-
-
-def pct(s: list[float], q: float) -> float:
-    s = sorted(s)
-    return s[min(len(s) - 1, int(len(s) * q))] if s else float("nan")
-
-
-def read_recording(files: list[str]) -> tuple[list[tuple[int, dict[str, Any]]], int | None]:
-    """The ``daemon/loop_lag`` messages, and the log time of the mission's first phase."""
-    lag: list[tuple[int, dict[str, Any]]] = []
-    first_phase: int | None = None
-    for name in files:
-        with open(name, "rb") as f:
-            for _schema, channel, message in make_reader(f).iter_messages(
-                topics=["daemon/loop_lag", "mission/phase"], log_time_order=True
-            ):
-                if channel.topic == "daemon/loop_lag":
-                    lag.append((message.log_time, json.loads(message.data)))
-                elif first_phase is None:
-                    first_phase = message.log_time
-    return lag, first_phase
-
-
-def dist(label: str, values: list[float]) -> str:
-    if not values:
-        return f"{label:<26} (none)"
-    return (
-        f"{label:<26} p50 {pct(values, 0.5):6.3f}  p99 {pct(values, 0.99):6.3f}  "
-        f"max {max(values):6.3f} ms  (n={len(values)})"
-    )
-
-
-def verdict(measured: float, target: float) -> str:
-    ok = "MET" if measured <= target else "NOT MET"
-    head = target / measured if measured > 0 else float("inf")
-    return f"{ok:<7} headroom {head:5.1f}x"
 
 
 # ---- the run ------------------------------------------------------------------------------------
@@ -253,17 +70,8 @@ def main() -> int:
     summary_path = work / "s.json"
     baseline_out = work / "baseline.json"
 
-    baseline = subprocess.Popen([sys.executable, "-c", BASELINE, str(baseline_out)])
-    cmd = [
-        sys.executable,
-        "-m",
-        "pipebotd.cli",
-        "--dry-run",
-        "--record-dir",
-        str(work),
-        "--summary-json",
-        str(summary_path),
-    ]
+    baseline = start_baseline(baseline_out)
+    cmd = dry_run_command(work, summary_path)
     print("running:", " ".join(cmd), flush=True)
     tracks = {n: Track(n) for n in ("daemon", "hil", "other")}
     stop = threading.Event()
@@ -281,9 +89,7 @@ def main() -> int:
         stop.set()
         sampler.join()
     wall = time.monotonic() - t_start
-    baseline.send_signal(signal.SIGTERM)
-    baseline.wait(timeout=10)
-    base_samples: list[float] = json.loads(baseline_out.read_text())
+    base_samples = stop_baseline(baseline, baseline_out)
 
     if rc != 0 or not summary_path.exists():
         print((work / "console.txt").read_text(errors="replace")[-3000:], file=sys.stderr)
