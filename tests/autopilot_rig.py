@@ -46,13 +46,6 @@ async def physics(world: World, hz: float = 100.0, speedup: float = 1.0) -> None
         last = now
 
 
-async def wait_until(predicate: object, timeout_s: float, what: str = "condition") -> None:
-    assert callable(predicate)
-    async with asyncio.timeout(timeout_s):
-        while not predicate():
-            await asyncio.sleep(0.02)
-
-
 @contextlib.asynccontextmanager
 async def flying_rig(
     scenario: Scenario,

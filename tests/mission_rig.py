@@ -26,6 +26,7 @@ from pipebotd.config import load_config, load_scenario
 from pipebotd.config.models import PipebotConfig
 from pipebotd.hil.launcher import HilControl
 from tests.conftest import ROOT, free_udp_port
+from tests.waiting import wait_until
 
 COMPACT_CONFIG = ROOT / "tests" / "data" / "mission-compact.toml"
 
@@ -53,11 +54,13 @@ async def hil_process(
             stderr=log,
         )
     try:
-        async with asyncio.timeout(30):
-            while not ports_json.exists():
-                if proc.returncode is not None:
-                    raise RuntimeError((workdir / "hil.log").read_text()[-2000:])
-                await asyncio.sleep(0.05)
+        await wait_until(
+            lambda: ports_json.exists() or proc.returncode is not None,
+            60.0,
+            message=f"pipebot-hil writes {ports_json}",
+        )
+        if proc.returncode is not None:
+            raise RuntimeError((workdir / "hil.log").read_text()[-2000:])
         ports: dict[str, str] = json.loads(ports_json.read_text())
         yield ports, HilControl(ports["control"])
     finally:

@@ -10,7 +10,7 @@ import asyncio
 import math
 
 import pytest
-from autopilot_rig import fly_to, flying_rig, produce_setpoints, wait_until
+from autopilot_rig import fly_to, flying_rig, produce_setpoints
 
 from drivers.autopilot.client import (
     AutopilotNotConnected,
@@ -22,6 +22,9 @@ from drivers.autopilot.client import (
 from drivers.autopilot.emulator import AutoMode, MainMode
 from drivers.autopilot.frames import enu_to_ned, ned_to_enu
 from pipebotd.config.scenario import Scenario
+from tests.waiting import wait_until
+
+pytestmark = pytest.mark.hil  # the PX4 emulator on UDP
 
 
 async def test_connects_and_reports_a_healthy_landed_px4(
@@ -108,7 +111,7 @@ async def test_resting_on_the_array_the_base_may_roll_it(
         for _ in range(20):  # the rolling base drives East along the pipes
             v.position_e[0] += 0.01
             v.rpy_rad[2] = 0.05
-            await asyncio.sleep(0.02)
+            await asyncio.sleep(0.02)  # the test's timing: the base drives at 0.5 m/s
         assert v.position_e[0] == pytest.approx(3.7)
         assert v.rpy_rad[2] == pytest.approx(0.05)
         assert v.contact == "array"
@@ -159,14 +162,14 @@ async def test_pilot_takeover_stops_commanding(paper_scenario: Scenario, udp_por
         await link.start_offboard()
         producer = asyncio.create_task(produce_setpoints(link, (*here, 0.0), 10.0))
         try:
-            await asyncio.sleep(0.5)
+            await wait_until(lambda: rig.px4.main_mode == MainMode.OFFBOARD, 5.0)
             rig.px4.faults.update({"pilot_takeover": True})
             await wait_until(lambda: link.pilot_in_control, 3.0)
             assert link.flight_mode == "POSCTL"
             assert rig.events("pilot_takeover")
             assert not link.offboard_engaged
             sent = link.setpoints_sent
-            await asyncio.sleep(0.5)
+            await asyncio.sleep(0.5)  # the test's timing: 0.5 s with no setpoint sent
             assert link.setpoints_sent == sent, "kept streaming after the take-over"
             with pytest.raises(PilotInControl):
                 await link.hold()
@@ -266,7 +269,7 @@ async def test_total_station_fixes_reach_px4_in_ned(
         n, e, d = enu_to_ned(fix_e, paper_scenario.home_e)
         for _ in range(5):
             await rig.link.send_external_position(n, e, d, variance_m2=1e-4)
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(0.1)  # the test's timing: a 10 Hz fix stream
         await wait_until(lambda: len(rig.px4.external_positions) >= 5, 2.0)
         _, got = rig.px4.external_positions[-1]
         assert got == pytest.approx((1.0, 0.5, -0.2), abs=1e-5)
@@ -285,7 +288,7 @@ async def test_velocity_setpoints_then_return_to_launch(
         end = loop.time() + 1.5
         while loop.time() < end:  # 1 m/s East
             link.set_velocity_setpoint_ned(0.0, 1.0, 0.0, math.pi / 2)
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(0.05)  # the test's timing: a 20 Hz setpoint stream
         assert rig.px4.setpoint_log[-1].type_mask == 0x9C7
         assert v.velocity_e[0] > 0.5 and v.position_e[0] > paper_scenario.home_e[0] + 0.8
         await link.return_to_launch()

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from autopilot_rig import physics, wait_until
+from autopilot_rig import physics
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
@@ -35,6 +35,7 @@ from pipebotd.config.scenario import Scenario
 from pipebotd.hil.launcher import HilControl
 from pipebotd.hil.multirotor import Hexarotor
 from pipebotd.hil.world import World
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -125,6 +126,7 @@ def test_custom_mode_encoding_matches_px4() -> None:
             assert decode_custom_mode(custom_mode(main, sub)) == (main, sub)
 
 
+@pytest.mark.hil
 async def test_a_ground_station_sees_a_px4_hexarotor(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
@@ -151,6 +153,7 @@ async def test_a_ground_station_sees_a_px4_hexarotor(
         assert battery.battery_remaining == 100
 
 
+@pytest.mark.hil
 async def test_commands_are_acked_to_the_requester_and_idempotent(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
@@ -172,6 +175,7 @@ async def test_commands_are_acked_to_the_requester_and_idempotent(
         assert not px4.armed
 
 
+@pytest.mark.hil
 async def test_health_failure_denies_arming_unless_forced(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
@@ -185,6 +189,7 @@ async def test_health_failure_denies_arming_unless_forced(
         assert px4.armed
 
 
+@pytest.mark.hil
 async def test_takeoff_altitude_comes_from_the_parameter(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
@@ -203,6 +208,7 @@ async def test_takeoff_altitude_comes_from_the_parameter(
         assert px4.landed_state() == 2
 
 
+@pytest.mark.hil
 async def test_offboard_needs_setpoints_and_fails_safe_without_them(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
@@ -218,7 +224,7 @@ async def test_offboard_needs_setpoints_and_fails_safe_without_them(
                         0, 1, 1, 1, 0x9F8, 0.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0.0, 0.0
                     )
                 )
-                await asyncio.sleep(0.05)
+                await asyncio.sleep(0.05)  # the test's timing: a 20 Hz setpoint stream
 
         await stream(0.3)
         assert (await gcs.command(176, 1.0, 6.0)).result == 0
@@ -256,6 +262,7 @@ def test_garbage_never_crashes_the_emulator(data: bytes) -> None:
     assert px4.stats.rx_messages >= 0
 
 
+@pytest.mark.hil
 async def test_pipebot_hil_serves_the_autopilot(
     paper_scenario: Scenario, udp_port: int, tmp_path: Path
 ) -> None:
@@ -295,10 +302,10 @@ async def test_pipebot_hil_serves_the_autopilot(
                 {"cmd": "fault", "device": "autopilot", "set": {"heartbeat_loss": True}}
             )
             assert reply["faults"]["heartbeat_loss"] is True
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(0.3)  # a heartbeat already on its way when the switch went
             beats = len(gcs.by_type["HEARTBEAT"])
             positions = len(gcs.by_type["LOCAL_POSITION_NED"])
-            await asyncio.sleep(1.5)
+            await asyncio.sleep(1.5)  # the test's timing: 1.5 s without a heartbeat
             assert len(gcs.by_type["HEARTBEAT"]) == beats
             assert len(gcs.by_type["LOCAL_POSITION_NED"]) > positions + 20
             state = await control.request({"cmd": "state"})

@@ -34,6 +34,8 @@ from pipebotd.control.base import (
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 
+pytestmark = pytest.mark.hil  # STM32 emulator on a pty
+
 # The body rests base_height_m above the roller axes, a roller radius above the pipes'
 # top (ArmControl.arm_base_b_m's 0.198 m and pipebotd/hil/devices.py assume the same).
 REST_HEIGHT_M = RobotGeometry().base_height_m + RobotGeometry().roller_diameter_m / 2

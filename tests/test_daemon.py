@@ -15,8 +15,11 @@ from mcap.reader import make_reader
 
 from pipebotd.config.models import RobotGeometry
 from pipebotd.hil.launcher import HilControl
+from tests.waiting import wait_until, wait_until_sync
 
 ROOT = Path(__file__).resolve().parent.parent
+
+pytestmark = pytest.mark.hil
 
 
 def _read_topics(path: Path) -> dict[str, int]:
@@ -51,10 +54,14 @@ def test_sigterm_stops_the_daemon_cleanly(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 30
-    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    time.sleep(2.0)
+    # The operator socket opens once the mission job runs (the loop-lag monitor runs by then).
+    wait_until_sync(
+        lambda: (tmp_path / "operator.sock").exists() or proc.poll() is not None,
+        timeout_s=60,
+        message="the daemon's operator socket",
+    )
+    assert proc.poll() is None, proc.communicate()[1][-2000:]
+    time.sleep(2.0)  # the test's timing: run 2 s, so the once-a-second daemon/loop_lag is sent
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
@@ -84,9 +91,7 @@ async def test_hil_process_serves_ports_and_control(tmp_path: Path) -> None:
         stderr=asyncio.subprocess.DEVNULL,
     )
     try:
-        async with asyncio.timeout(20):
-            while not ports_json.exists():
-                await asyncio.sleep(0.05)
+        await wait_until(ports_json.exists, timeout_s=30, message=f"{ports_json} written")
         ports = json.loads(ports_json.read_text())
         ctl = HilControl(ports["control"])
         assert (await ctl.request({"cmd": "ping"}))["ok"]

@@ -39,6 +39,8 @@ from pipebotd.config.scenario import Scenario
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 
+pytestmark = pytest.mark.hil  # HerkuleX emulator on a pty
+
 JOINTS = {"shoulder_pitch": 1, "shoulder_yaw": 2, "elbow": 3}
 
 

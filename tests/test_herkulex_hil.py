@@ -16,6 +16,8 @@ from drivers.herkulex.codec import Ram
 from drivers.microservo.client import MicroServoBus
 from pipebotd.hil.launcher import HilControl
 
+pytestmark = pytest.mark.hil  # the pipebot-hil process
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "config" / "scenarios" / "paper-two-arrays.toml"
 

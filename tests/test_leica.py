@@ -18,6 +18,8 @@ from pipebotd.config.scenario import Scenario
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 
+pytestmark = pytest.mark.hil  # MS50 emulator on a pty
+
 ARM = (0.05, 0.0, 0.12)
 
 

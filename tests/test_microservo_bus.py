@@ -41,6 +41,8 @@ from pipebotd.hil.inspection import defect_position_e, probe_sense, tcp_position
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 
+pytestmark = pytest.mark.hil  # micro-servo emulator on a pty
+
 JOINTS = {"wrist_roll": 1, "wrist_pitch": 2, "linear_guide": 3}
 PROBE = 4
 

@@ -27,11 +27,12 @@ from tests.mission_rig import (
     wait_phase,
     wait_topic,
 )
+from tests.waiting import wait_until
 
 SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
 ARRAY_TOP_Z = 1.2
 REST_ABOVE_TOP = 0.174 + 0.024
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.hil]
 
 
 def _phase_log(run_messages: list[dict[str, object]]) -> list[tuple[str, str]]:
@@ -82,7 +83,7 @@ async def test_whole_mission_on_the_compact_site(tmp_path: Path) -> None:
 async def test_link_loss_in_flight_ends_with_the_pilot(tmp_path: Path) -> None:
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
         await wait_phase(feed, "fly")
-        await asyncio.sleep(0.5)
+        await asyncio.sleep(0.5)  # the test's timing: the fault comes 0.5 s into the flight
         await control.request({"cmd": "fault", "device": "autopilot", "set": {"link_loss": True}})
 
     async with hil_process(SCENARIO, tmp_path) as (ports, control):
@@ -109,7 +110,7 @@ async def test_link_lost_in_the_return_take_off_never_takes_off_twice(tmp_path: 
             await wait_topic(commands, "autopilot/command", lambda c: c.command == "takeoff")
         await control.request({"cmd": "fault", "device": "autopilot", "set": {"link_loss": True}})
         await wait_topic(feed, "mission/fault", lambda f: f.kind == "link_lost")
-        await asyncio.sleep(1.0)
+        await asyncio.sleep(1.0)  # the test's timing: the link stays down 1 s past the fault
         await control.request({"cmd": "fault", "device": "autopilot", "set": {"link_loss": False}})
 
     async with hil_process(SCENARIO, tmp_path) as (ports, control):
@@ -137,7 +138,7 @@ async def test_link_lost_in_the_return_take_off_never_takes_off_twice(tmp_path: 
 async def test_pilot_takeover_stops_commanding(tmp_path: Path) -> None:
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
         await wait_phase(feed, "fly")
-        await asyncio.sleep(0.5)
+        await asyncio.sleep(0.5)  # the test's timing: the fault comes 0.5 s into the flight
         await control.request(
             {"cmd": "fault", "device": "autopilot", "set": {"pilot_takeover": True}}
         )
@@ -166,10 +167,10 @@ async def test_fix_lost_while_rolling_stops_the_rollers_then_resumes(tmp_path: P
         # A lossy base link as well: one reply in ten lost, the roll goes on (each DRIVE is
         # sent again next period); only a board silent past its own timeout fails a roll.
         await lossy(0.1)
-        await asyncio.sleep(1.5)
+        await asyncio.sleep(1.5)  # the test's timing: 1.5 s of rolling on the lossy link
         await control.request({"cmd": "world", "set": {"prism_blocked": True}})
         await wait_topic(feed, "mission/fault", lambda f: f.kind == "fix_lost")
-        await asyncio.sleep(2.0)
+        await asyncio.sleep(2.0)  # the test's timing: the fix stays lost 2 s
         await lossy(0.0)
         await control.request({"cmd": "world", "set": {"prism_blocked": False}})
 
@@ -273,7 +274,7 @@ async def test_low_battery_on_the_array_returns_home(tmp_path: Path) -> None:
 async def test_geofence_breach_lands_where_it_is(tmp_path: Path) -> None:
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
         await wait_phase(feed, "fly")
-        await asyncio.sleep(0.5)
+        await asyncio.sleep(0.5)  # the test's timing: the fault comes 0.5 s into the flight
         await control.request({"cmd": "world", "set": {"displace_e": [0.0, -2.5, 0.0]}})
 
     async with hil_process(SCENARIO, tmp_path) as (ports, control):
@@ -294,13 +295,12 @@ async def test_the_robot_waits_for_start_and_refuses_it_before_the_devices_are_u
     seen: list[int] = []
 
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
-        while not sock.exists():
-            await asyncio.sleep(0.02)
+        await wait_until(sock.exists, 60.0, message=f"{sock} opened")
         # Planning done, the devices still coming up: refused.
         seen.append(await asyncio.to_thread(ctl.main, ["--socket", str(sock), "start"]))
         with daemon.bus.subscribe("daemon/status", maxsize=100) as st:
             await wait_topic(st, "daemon/status", lambda s: s.state == "ready")
-        await asyncio.sleep(1.0)
+        await asyncio.sleep(1.0)  # the test's timing: ready for 1 s, nothing moves
         state = (await control.request({"cmd": "state"}))["world"]
         assert state["contact"] == "ground"  # still home: it waits
         seen.append(await asyncio.to_thread(ctl.main, ["--socket", str(sock), "start"]))

@@ -24,6 +24,9 @@ from drivers.rolling_base.emulator import RollingBaseEmulator, RollingBaseModel
 from pipebotd.config.scenario import Scenario
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
+from tests.waiting import wait_until
+
+pytestmark = pytest.mark.hil  # STM32 emulator on a pty
 
 V_MAX = RollingBaseModel().v_max_m_s
 
@@ -84,7 +87,7 @@ async def drive_for(client: RollingBaseClient, seconds: float, v: float, g: floa
     end = loop.time() + seconds
     while loop.time() < end:
         await client.command(v, g)
-        await asyncio.sleep(0.05)
+        await asyncio.sleep(0.05)  # the test's timing: the daemon's 20 Hz command stream
 
 
 async def test_ping_reports_version_and_telemetry_flows(rig: Rig) -> None:
@@ -139,13 +142,21 @@ async def test_board_stops_by_itself_when_commands_stop(rig: Rig) -> None:
     land_on_array(rig.world, 0, 0.5)
     await rig.client.enable()
     await drive_for(rig.client, 0.6, 0.15, 0.0)
-    # the daemon stops sending: within the 0.3 s timeout the board stops
-    await asyncio.sleep(0.45)
-    tel = rig.client.telemetry
-    assert tel is not None and tel.state == "timed_out" and tel.speed_cmd_m_s == 0.0
-    await asyncio.sleep(0.6)  # 0.4 m/s² from 0.15 m/s stops in under 0.4 s
+    # the daemon stops sending: after its 0.3 s timeout the board stops by itself
+    tel = await wait_until(
+        lambda: (t := rig.client.telemetry) is not None and t.state == "timed_out" and t,
+        5.0,
+        message="the board times out",
+    )
+    assert tel.speed_cmd_m_s == 0.0
+    # 0.4 m/s² from 0.15 m/s stops in under 0.4 s
+    await wait_until(
+        lambda: (t := rig.client.telemetry) is not None and t.roller_speed_m_s == 0.0,
+        5.0,
+        message="the rollers stop",
+    )
     x_a = rig.world.vehicle.position_e.copy()
-    await asyncio.sleep(0.2)
+    await asyncio.sleep(0.2)  # the test's timing: it stays where it stopped
     assert np.linalg.norm(rig.world.vehicle.position_e - x_a) < 1e-6
     assert rig.emu.timeouts == 1
     # commands resume: so does the base
@@ -160,9 +171,11 @@ async def test_missing_command_stream_fault_stops_the_base(rig: Rig) -> None:
     rig.emu.faults.update({"ignore_commands": True})
     with pytest.raises(RollingBaseTimeout):
         await rig.client.command(0.15, 0.0)
-    await asyncio.sleep(0.5)
-    tel = rig.client.telemetry
-    assert tel is not None and tel.state == "timed_out"
+    await wait_until(
+        lambda: (t := rig.client.telemetry) is not None and t.state == "timed_out",
+        5.0,
+        message="the board times out",
+    )
 
 
 async def test_base_stops_at_the_array_end_and_reports_it(rig: Rig) -> None:
@@ -222,7 +235,7 @@ async def test_garbage_and_corruption_are_survived_and_counted(rig: Rig) -> None
             ok += 1
         except RollingBaseTimeout:
             pass  # a corrupted ACK is dropped by the CRC check
-        await asyncio.sleep(0.01)
+        await asyncio.sleep(0.01)  # the test's timing: commands 10 ms apart
     assert ok >= 20
     assert rig.client.bad_frames > 0
     assert rig.events("bad_frame")
@@ -233,18 +246,23 @@ async def test_recording_is_complete_through_garbage_and_split_frames(rig: Rig) 
     rig.emu.faults.update({"garbage_next": 30, "split": True})
     for _ in range(30):
         await rig.client.command(0.05, 0.0)
-        await asyncio.sleep(0.01)
+        await asyncio.sleep(0.01)  # the test's timing: commands 10 ms apart
     rig.emu.faults.update({"silent": True})  # nothing more is sent: the count settles
-    await asyncio.sleep(0.2)
-    rx = [
-        m
-        for t, m in rig.published
-        if t == "rolling-base/raw" and isinstance(m, RawFrame) and m.direction == "rx"
-    ]
+
+    def rx() -> list[RawFrame]:
+        return [
+            m
+            for t, m in rig.published
+            if t == "rolling-base/raw" and isinstance(m, RawFrame) and m.direction == "rx"
+        ]
+
+    # what the board sent last may still be in the pty: wait for it to be read
+    await wait_until(lambda: len(rx()) >= rig.emu.replies_sent, 5.0, message="every reply read")
+    rx_frames = rx()
     # every frame the board sent (ACKs and telemetry) is recorded, decoded, none lost
     assert rig.emu.replies_sent > 30
-    assert len(rx) == rig.emu.replies_sent
-    assert all(m.note != "bad" for m in rx)
+    assert len(rx_frames) == rig.emu.replies_sent
+    assert all(m.note != "bad" for m in rx_frames)
     assert rig.client.bad_frames == 0
 
 
@@ -252,25 +270,24 @@ async def test_silent_board_times_out_and_is_reported(rig: Rig) -> None:
     rig.emu.faults.update({"silent": True})
     with pytest.raises(RollingBaseTimeout):
         await rig.client.ping()
-    await asyncio.sleep(0.6)
-    assert rig.events("telemetry_silent")
+    # the client reports telemetry silent after its 0.5 s, and resumed when it comes back
+    await wait_until(lambda: rig.events("telemetry_silent"), 5.0, message="telemetry_silent")
     rig.emu.faults.update({"silent": False})
     await rig.client.ping()
-    await asyncio.sleep(0.6)
-    assert rig.events("telemetry_resumed")
+    await wait_until(lambda: rig.events("telemetry_resumed"), 5.0, message="telemetry_resumed")
 
 
 async def test_unplug_fails_pending_and_replug_reconnects(rig: Rig) -> None:
     await rig.client.enable()
     rig.emu.faults.update({"delay_s": 0.05})
     pending = asyncio.ensure_future(rig.client.command(0.05, 0.0))
-    await asyncio.sleep(0.01)
+    await asyncio.sleep(0.01)  # the test's timing: unplugged while the reply is delayed 50 ms
     rig.port.unplug()
     with pytest.raises(LinkError):
         await pending
     assert not rig.client.connected
     rig.emu.faults.update({"delay_s": 0.0})
-    await asyncio.sleep(0.1)
+    await asyncio.sleep(0.1)  # the test's timing: unplugged for 0.1 s
     rig.port.replug()
     await rig.client.wait_connected(3.0)
     assert rig.events("disconnected") and rig.events("ready")

@@ -13,6 +13,8 @@ import pytest
 from drivers.common.errors import NotConnected
 from drivers.common.transport import SerialLink
 
+pytestmark = pytest.mark.hil  # a real pty
+
 
 @dataclass
 class Pty:
