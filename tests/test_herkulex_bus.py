@@ -38,6 +38,7 @@ from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
 from pipebotd.config.scenario import Scenario
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.hil  # HerkuleX emulator on a pty
 
@@ -75,7 +76,7 @@ async def physics(world: World, period_s: float = 0.005) -> None:
     loop = asyncio.get_running_loop()
     last = loop.time()
     while True:
-        await asyncio.sleep(period_s)
+        await asyncio.sleep(period_s)  # the world's clock: a 200 Hz step
         now = loop.time()
         world.step(now - last)
         last = now
@@ -139,7 +140,7 @@ async def test_s_jog_reaches_goals_at_end_of_playtime(
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         await bus.s_jog(goals, playtime_ticks=40)  # 448 ms
-        await asyncio.sleep(0.448 / 2 - (loop.time() - t0))
+        await asyncio.sleep(0.448 / 2 - (loop.time() - t0))  # the test's timing: mid-playtime
         t_before = loop.time() - t0
         mid = await bus.read_position(3)
         t_after = loop.time() - t0
@@ -151,6 +152,7 @@ async def test_s_jog_reaches_goals_at_end_of_playtime(
         assert frac <= trapezoid_fraction(t_after, 0.448) + 0.02
         speed = await bus.read_speed(3)
         assert speed > 0.5  # rad/s, toward the goal
+        # the test's timing: 50 ms past the end of the playtime, every goal is reached
         await asyncio.sleep(0.448 + 0.05 - (loop.time() - t0))
         end = await bus.read_positions(goals)
         for sid, goal in goals.items():
@@ -169,8 +171,13 @@ async def test_move_joints_in_radians(hil_dir: Path, paper_scenario: Scenario) -
     async with chain(hil_dir, paper_scenario) as c:
         await c.bus.torque(BROADCAST_ID, "on")
         await c.bus.move_joints({"shoulder_pitch": 0.3, "elbow": -0.4}, playtime_s=0.2)
-        await asyncio.sleep(0.3)
-        q = await c.bus.read_joint_positions()
+
+        async def arrived() -> dict[str, float] | None:
+            q = await c.bus.read_joint_positions()
+            done = abs(q["shoulder_pitch"] - 0.3) < 0.01 and abs(q["elbow"] + 0.4) < 0.01
+            return q if done else None
+
+        q = await wait_until(arrived, 5.0, interval_s=0.05, message="the joints reach the goal")
         assert q["shoulder_pitch"] == pytest.approx(0.3, abs=0.01)
         assert q["elbow"] == pytest.approx(-0.4, abs=0.01)
         assert q["shoulder_yaw"] == pytest.approx(0.0, abs=0.01)
@@ -200,8 +207,9 @@ async def test_checksum_error_reported_in_status_detail(
         bad = bytearray(Stat(2).to_bytes())
         bad[5] ^= 0x04
         bad[6] ^= 0x04
+        seen = c.emulator.bytes_in
         c.bus.link.write(bytes(bad))  # a corrupted request on the wire
-        await asyncio.sleep(0.02)
+        await wait_until(lambda: c.emulator.bytes_in >= seen + len(bad), 5.0)
         st = await c.bus.read_status(2)
         assert st.status_error & StatusError.INVALID_PACKET
         assert st.status_detail & StatusDetail.CHECKSUM_ERROR
@@ -209,8 +217,9 @@ async def test_checksum_error_reported_in_status_detail(
         st = await c.bus.read_status(2)
         assert st.status_error == 0 and not st.status_detail & StatusDetail.CHECKSUM_ERROR
         # an unknown command is reported too
-        c.bus.link.write(Packet(2, 0x33).to_bytes())
-        await asyncio.sleep(0.02)
+        seen, unknown = c.emulator.bytes_in, Packet(2, 0x33).to_bytes()
+        c.bus.link.write(unknown)
+        await wait_until(lambda: c.emulator.bytes_in >= seen + len(unknown), 5.0)
         assert (await c.bus.read_status(2)).status_detail & StatusDetail.UNKNOWN_COMMAND
 
 
@@ -224,12 +233,15 @@ async def test_blocked_joint_overloads_and_releases_torque(
         elbow = c.world.joint("elbow")
         elbow.blocked, elbow.blocked_at = True, elbow.position
         await bus.s_jog({3: 800, 1: 600}, playtime_ticks=10)
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0.1)  # the test's timing: inside the 168 ms before the overload
         assert abs(await bus.read_pwm(3)) >= 900
         assert abs(await bus.read_pwm(1)) < 900
-        await asyncio.sleep(0.35)
-        st = await bus.read_status(3)
-        assert st.overloaded and not st.motor_on
+
+        async def overloaded() -> bool:
+            st = await bus.read_status(3)
+            return st.overloaded and not st.motor_on
+
+        await wait_until(overloaded, 5.0, interval_s=0.05, message="the elbow overloads")
         assert (await bus.read_ram(3, Ram.TORQUE_CONTROL, 1)).data == b"\x00"
         assert await bus.read_pwm(3) == 0
         assert await bus.read_position(3) == 512  # held at blocked_at
@@ -301,8 +313,9 @@ async def test_dropped_replies_time_out_after_retries(
         # a non-idempotent request (I_JOG under ACK policy 2) is not retried
         c.emulator.faults.update({"drop_reply_prob": 0.0})
         await c.bus.set_ack_policy(1, AckPolicy.ALWAYS)
-        c.emulator.faults.update({"drop_reply_prob": 1.0})
-        await asyncio.sleep(0.02)  # the policy write (no ACK) reaches the servo
+        seen = c.emulator.requests_seen
+        await wait_until(lambda: c.emulator.requests_seen > seen, 5.0)  # the policy write (no
+        c.emulator.faults.update({"drop_reply_prob": 1.0})  # ACK) has reached the servo
         seen = c.emulator.requests_seen
         with pytest.raises(HerkulexTimeout):
             await c.bus.request(IJog((IJogEntry(1, 520, JogFlag.GREEN, 10),), 1))
@@ -318,8 +331,7 @@ async def test_delayed_reply_times_out_and_late_reply_is_logged(
         c.emulator.faults.update({"delay_s": 0.06})
         with pytest.raises(HerkulexTimeout):
             await c.bus.read_status(1)
-        await asyncio.sleep(0.08)
-        assert c.bus.late_replies == 1
+        await wait_until(lambda: c.bus.late_replies == 1, 5.0, message="the late reply")
         assert c.rec.events("unexpected_reply")
         c.emulator.faults.update({"delay_s": 0.0})
         assert (await c.bus.read_status(1)).servo_id == 1
@@ -338,18 +350,17 @@ async def test_unplug_fails_pending_and_replug_reconnects(
 ) -> None:
     async with chain(hil_dir, paper_scenario, timeout_s=1.0) as c:
         c.emulator.faults.update({"silent": True})
+        seen = c.emulator.requests_seen
         pending = asyncio.create_task(c.bus.read_status(1))
-        await asyncio.sleep(0.05)
+        await wait_until(lambda: c.emulator.requests_seen > seen, 5.0)  # on the wire
         c.port.unplug()
         with pytest.raises(HerkulexNotConnected):
             await pending
-        await asyncio.sleep(0.02)
         with pytest.raises(HerkulexNotConnected):
             await c.bus.read_status(1)
         c.emulator.faults.update({"silent": False})
         c.port.replug()
-        await asyncio.sleep(0.2)
-        await c.bus.wait_connected(2.0)
+        await c.bus.wait_connected(5.0)
         assert (await c.bus.read_status(1)).servo_id == 1
         assert c.rec.events("disconnected") and c.rec.events("reconnected")
 
@@ -360,8 +371,10 @@ async def test_emergency_torque_off_jumps_the_queue(
     async with chain(hil_dir, paper_scenario, timeout_s=0.2) as c:
         await c.bus.torque(BROADCAST_ID, "on")
         c.emulator.faults.update({"delay_s": 0.02})
+        seen = c.emulator.requests_seen
         reads = [asyncio.create_task(c.bus.read_position(1 + i % 3)) for i in range(8)]
-        await asyncio.sleep(0.005)  # the first read is on the wire
+        await wait_until(lambda: c.emulator.requests_seen > seen, 5.0, interval_s=0.001)
+        # the first read is on the wire (its reply is delayed 20 ms)
         await c.bus.emergency_torque_off()
         tx = [bytes.fromhex(f.data_hex) for f in c.rec.raw("tx")]
         off = RegisterWriteFrame
@@ -401,8 +414,11 @@ async def test_drs_0402_scale_and_i_jog(hil_dir: Path, paper_scenario: Scenario)
         await bus.torque(5, "on")
         goal = DRS_0402.rad_to_counts(math.radians(-25.0))
         await bus.i_jog({5: goal}, playtime_ticks=20)
-        await asyncio.sleep(0.35)
-        assert abs(await bus.read_position(5) - goal) <= 35
+
+        async def arrived() -> bool:
+            return abs(await bus.read_position(5) - goal) <= 35
+
+        await wait_until(arrived, 5.0, interval_s=0.05, message="the steering reaches -25°")
         assert math.degrees(await bus.read_position_rad(5)) == pytest.approx(-25.0, abs=1.0)
         assert math.degrees(world.joint("steering").position) == pytest.approx(-25.0, abs=1.0)
     finally:
@@ -428,8 +444,11 @@ async def test_ack_policy_always_acks_jogs_and_reboot_resets_it(
         await bus.torque(1, "on")
         ack = await bus.request(IJog((IJogEntry(1, 600, JogFlag.BLUE, 5),), 1))
         assert ack is not None and ack.pid == 1
-        await asyncio.sleep(0.15)
-        assert abs(await bus.read_position(1) - 600) <= 3
+
+        async def arrived() -> bool:
+            return abs(await bus.read_position(1) - 600) <= 3
+
+        await wait_until(arrived, 5.0, interval_s=0.02, message="servo 1 reaches 600")
         assert (await bus.read_ram(1, Ram.LED_CONTROL, 1)).data == b"\x02"  # blue
         await bus.reboot(1)  # acknowledged under policy 2; RAM back from EEP
         assert 1 not in bus.ack_policy

@@ -40,6 +40,7 @@ from pipebotd.frames import point_e_to_0
 from pipebotd.hil.inspection import defect_position_e, probe_sense, tcp_position_e
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.hil  # micro-servo emulator on a pty
 
@@ -65,7 +66,7 @@ async def physics(world: World, period_s: float = 0.005) -> None:
     loop = asyncio.get_running_loop()
     last = loop.time()
     while True:
-        await asyncio.sleep(period_s)
+        await asyncio.sleep(period_s)  # the world's clock: a 200 Hz step
         now = loop.time()
         world.step(now - last)
         last = now
@@ -167,7 +168,7 @@ async def test_sync_goals_reach_goals_at_end_of_playtime(
         await bus.move_joints(
             {"wrist_roll": 0.6, "wrist_pitch": -0.4, "linear_guide": 0.06}, playtime_s=0.4
         )
-        await asyncio.sleep(0.2 - (loop.time() - t0))
+        await asyncio.sleep(0.2 - (loop.time() - t0))  # the test's timing: mid-playtime
         t_before = loop.time() - t0
         mid = await bus.read_state(3)
         t_after = loop.time() - t0
@@ -176,6 +177,7 @@ async def test_sync_goals_reach_goals_at_end_of_playtime(
         assert trapezoid_fraction(t_before, 0.4) - 0.1 <= frac
         assert frac <= trapezoid_fraction(t_after, 0.4) + 0.02
         assert mid.velocity > 0.1  # m/s
+        # the test's timing: 50 ms past the end of the playtime, every goal is reached
         await asyncio.sleep(0.45 - (loop.time() - t0))
         states = await bus.read_joint_states()
         assert states["wrist_roll"].position == pytest.approx(0.6, abs=0.01)
@@ -197,9 +199,12 @@ async def test_goal_out_of_range_is_clamped_and_flagged(
         c.emulator.servos[3].max_speed = 2.0  # m/s: a short test
         await c.bus.torque(3, "on")
         await c.bus.set_goal(3, 0.9, 0.0)
-        await asyncio.sleep(0.3)
+
+        async def at_the_limit() -> bool:
+            return abs((await c.bus.read_state(3)).position - 0.3) <= 0.001
+
+        await wait_until(at_the_limit, 5.0, interval_s=0.02, message="the guide at its limit")
         s = await c.bus.read_state(3)
-        assert s.position == pytest.approx(0.3, abs=0.001)
         assert s.flags & Status.LIMIT
 
 
@@ -222,9 +227,13 @@ async def test_blocked_joint_overloads_and_releases_torque(
         pitch = c.world.joint("wrist_pitch")
         pitch.blocked, pitch.blocked_at = True, pitch.position
         await bus.move_joints({"wrist_pitch": 1.0, "wrist_roll": 0.2}, 0.1)
-        await asyncio.sleep(0.08)
+        await asyncio.sleep(0.08)  # the test's timing: inside the 0.15 s before the overload
         assert abs((await bus.read_state(2)).current_a) >= 1.2
-        await asyncio.sleep(0.3)
+
+        async def overloaded() -> bool:
+            return (await bus.read_state(2)).overloaded
+
+        await wait_until(overloaded, 5.0, interval_s=0.02, message="the pitch overloads")
         s = await bus.read_state(2)
         assert s.overloaded and not s.torque_on and s.current_a == 0
         assert s.position == pytest.approx(0.0, abs=1e-6)
@@ -242,14 +251,15 @@ async def test_crc_error_and_unknown_command(hil_dir: Path, paper_scenario: Scen
     async with chain(hil_dir, paper_scenario) as c:
         bad = bytearray(Frame(2, 0x04, 77).to_bytes())
         bad[-1] ^= 0x01
+        seen = c.emulator.bytes_in
         c.bus.link.write(bytes(bad))
-        await asyncio.sleep(0.02)
+        await wait_until(lambda: c.emulator.bytes_in >= seen + len(bad), 5.0)
         for addr in JOINTS.values():  # every board heard it
             assert (await c.bus.read_state(addr)).flags & Status.RX_ERROR
         await c.bus.clear_faults(1)
         assert not (await c.bus.read_state(1)).flags & Status.RX_ERROR
         c.bus.link.write(Frame(1, 0x33, 78).to_bytes())
-        await asyncio.sleep(0.03)
+        await wait_until(lambda: c.bus.late_replies >= 1, 5.0, message="the NAK arrives")
         rx = [Frame.from_bytes(bytes.fromhex(f.data_hex)) for f in c.rec.raw("rx") if not f.note]
         naks = [decode(f) for f in rx if f.seq == 78]
         assert len(naks) == 1 and isinstance(naks[0], Nak)
@@ -286,8 +296,7 @@ async def test_dropped_and_late_replies(hil_dir: Path, paper_scenario: Scenario)
         c.emulator.faults.update({"drop_reply_prob": 0.0, "delay_s": 0.04})
         with pytest.raises(MicroServoTimeout):
             await c.bus.read_state(1)
-        await asyncio.sleep(0.05)
-        assert c.bus.late_replies >= 2
+        await wait_until(lambda: c.bus.late_replies >= 2, 5.0, message="the late replies")
         c.emulator.faults.update({"delay_s": 0.0})
         assert (await c.bus.read_state(1)).addr == 1
 
@@ -295,18 +304,17 @@ async def test_dropped_and_late_replies(hil_dir: Path, paper_scenario: Scenario)
 async def test_unplug_and_replug(hil_dir: Path, paper_scenario: Scenario) -> None:
     async with chain(hil_dir, paper_scenario, timeout_s=1.0) as c:
         c.emulator.faults.update({"silent": True})
+        seen = c.emulator.requests_seen
         pending = asyncio.create_task(c.bus.read_state(1))
-        await asyncio.sleep(0.05)
+        await wait_until(lambda: c.emulator.requests_seen > seen, 5.0)  # on the wire
         c.port.unplug()
         with pytest.raises(MicroServoNotConnected):
             await pending
-        await asyncio.sleep(0.02)
         with pytest.raises(MicroServoNotConnected):
             await c.bus.ping(1)
         c.emulator.faults.update({"silent": False})
         c.port.replug()
-        await asyncio.sleep(0.2)
-        await c.bus.wait_connected(2.0)
+        await c.bus.wait_connected(5.0)
         assert (await c.bus.ping(1)).addr == 1
         assert c.rec.events("disconnected") and c.rec.events("reconnected")
 
@@ -315,8 +323,10 @@ async def test_emergency_torque_off(hil_dir: Path, paper_scenario: Scenario) -> 
     async with chain(hil_dir, paper_scenario, timeout_s=0.2) as c:
         await c.bus.torque(JOINTS.values(), "on")
         c.emulator.faults.update({"delay_s": 0.02})
+        seen = c.emulator.requests_seen
         reads = [asyncio.create_task(c.bus.read_state(1 + i % 3)) for i in range(6)]
-        await asyncio.sleep(0.005)
+        # the first read is on the wire (its reply is delayed 20 ms)
+        await wait_until(lambda: c.emulator.requests_seen > seen, 5.0, interval_s=0.001)
         await c.bus.emergency_torque_off()
         tx = [Frame.from_bytes(bytes.fromhex(f.data_hex)) for f in c.rec.raw("tx")]
         first_off = next(i for i, f in enumerate(tx) if f.addr == BROADCAST)
@@ -348,11 +358,11 @@ async def test_stop_holds_where_the_joint_is(hil_dir: Path, paper_scenario: Scen
     async with chain(hil_dir, paper_scenario) as c:
         await c.bus.torque(1, "on")
         await c.bus.set_goal(1, 1.5, 1.0)
-        await asyncio.sleep(0.3)
+        await asyncio.sleep(0.3)  # the test's timing: stopped 0.3 s into a 1 s move
         await c.bus.stop(1)
         held = (await c.bus.read_state(1)).position
         assert 0.05 < held < 1.4
-        await asyncio.sleep(0.2)
+        await asyncio.sleep(0.2)  # the test's timing: it holds there
         s = await c.bus.read_state(1)
         assert s.position == pytest.approx(held, abs=0.02) and s.in_position
         await c.bus.torque(1, "brake")
@@ -382,12 +392,19 @@ async def guide_to(bus: MicroServoBus, d0: float) -> None:
     """The linear guide moved over the bus (the emulator owns its world joint)."""
     await bus.torque(JOINTS["linear_guide"], "on")
     await bus.set_goal(JOINTS["linear_guide"], d0, 0.5)
-    async with asyncio.timeout(3.0):
-        while True:
-            await asyncio.sleep(0.05)
-            s = await bus.read_state(JOINTS["linear_guide"])
-            if s.in_position and abs(s.position - d0) < 0.0005:
-                return
+
+    async def there() -> bool:
+        s = await bus.read_state(JOINTS["linear_guide"])
+        return s.in_position and abs(s.position - d0) < 0.0005
+
+    await wait_until(there, 10.0, interval_s=0.05, message=f"the guide at {d0} m")
+
+
+async def fresh_probe_sample(emu: MicroServoEmulator) -> None:
+    """The probe's sampler (200 Hz, stepped by the world) has sampled since now."""
+    assert emu.probe is not None
+    before = emu.probe.counter
+    await wait_until(lambda: emu.probe is not None and emu.probe.counter != before, 5.0)
 
 
 async def test_probe_reads_the_configured_defect(hil_dir: Path, paper_scenario: Scenario) -> None:
@@ -411,21 +428,21 @@ async def test_probe_reads_the_configured_defect(hil_dir: Path, paper_scenario: 
         place_shoulder_joints(world, KIN.ik(target_0, d0))
         await guide_to(bus, d0)
         assert float(np.linalg.norm(tcp_position_e(world) - target_e)) < 0.001
-        await asyncio.sleep(0.02)  # a fresh sample at the new pose
+        await fresh_probe_sample(c.emulator)  # a fresh sample at the new pose
         on = await bus.read_probe()
         assert on.reading > 0.5 and on.contact
-        await asyncio.sleep(0.05)
+        await asyncio.sleep(0.05)  # the test's timing: 50 ms of sampling
         again = await bus.read_probe()
         assert again.counter - on.counter >= 5  # 200 Hz sampling: ≈ 10 in 50 ms
         assert again.t_mono_ns > on.t_mono_ns and again.reading > 0.5
         # Same arm pose 1.01 m back along the pipe: sound surface, in contact, reads ~0.
         rest_on_array_1(world, x_v - 1.01)
-        await asyncio.sleep(0.02)
+        await fresh_probe_sample(c.emulator)
         sound = await bus.read_probe()
         assert sound.contact and sound.reading < 0.01
         # Lowered 10 cm, below the pipe: no contact, reads 0.
         world.vehicle.position_e[2] -= 0.1
-        await asyncio.sleep(0.02)
+        await fresh_probe_sample(c.emulator)
         below = await bus.read_probe()
         assert not below.contact and below.reading == 0.0
         probes = [m for t, m in c.rec.messages if t == "microservo/probe"]
@@ -440,7 +457,9 @@ async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
         await bus.clear_faults(PROBE)
         # The head unplugged: the board answers, flags the sample invalid; not retried.
         emu.faults.update({"probe_unplugged": True})
-        await asyncio.sleep(0.02)
+        await wait_until(  # the next sample finds the head gone
+            lambda: emu.probe is not None and emu.probe.latched & Status.SENSOR_FAULT, 5.0
+        )
         seen = emu.requests_seen
         with pytest.raises(MicroServoProbeFault) as info:
             await bus.read_probe()
@@ -448,11 +467,11 @@ async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
         assert emu.requests_seen == seen + 1
         assert c.rec.events("probe_fault")
         stopped = emu.probe.counter if emu.probe is not None else -1
-        await asyncio.sleep(0.03)
+        await asyncio.sleep(0.03)  # the test's timing: 30 ms without a sample
         assert emu.probe is not None and emu.probe.counter == stopped
         # Plugged back: samples again, SENSOR_FAULT latched until CLEAR_FAULTS.
         emu.faults.update({"probe_unplugged": False})
-        await asyncio.sleep(0.02)
+        await fresh_probe_sample(emu)
         s = await bus.read_probe()
         assert s.status & Status.SENSOR_FAULT and s.counter > stopped
         assert not (await bus.clear_faults(PROBE)) & Status.SENSOR_FAULT
@@ -460,7 +479,7 @@ async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
         emu.faults.update({"probe_noise": 0.05})
         readings = []
         for _ in range(20):
-            await asyncio.sleep(0.006)
+            await asyncio.sleep(0.006)  # the test's timing: about one sample apart
             readings.append((await bus.read_probe()).reading)
         assert max(readings) > 0.0 and all(0.0 <= r <= 1.0 for r in readings)
         emu.faults.update({"probe_noise": 0.0})

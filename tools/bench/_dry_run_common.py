@@ -210,7 +210,11 @@ class Track:
         s = [x for x in self.threads if t_from is None or x[0] >= t_from]
         if len(s) < 2:
             return {}
-        (t0, first), (t1, last) = s[0], s[-1]
+        t0, t1 = s[0][0], s[-1][0]
+        first = s[0][1]
+        last: dict[int, tuple[str, int]] = {}
+        for _, threads in s:  # a thread's last sample, even if it exited before the end
+            last.update(threads)
         out: dict[str, float] = {}
         for tid, (comm, ticks) in last.items():
             before = first.get(tid, (comm, 0))[1]  # a thread started later counts from 0
