@@ -40,7 +40,7 @@ async def physics(world: World, hz: float = 100.0, speedup: float = 1.0) -> None
     loop = asyncio.get_running_loop()
     last = loop.time()
     while True:
-        await asyncio.sleep(1.0 / hz)
+        await asyncio.sleep(1.0 / hz)  # the world's clock
         now = loop.time()
         world.step(min(now - last, 0.05) * speedup)
         last = now
@@ -99,7 +99,7 @@ async def produce_setpoints(
     end = loop.time() + duration_s
     while loop.time() < end:
         link.set_position_setpoint_ned(*target)
-        await asyncio.sleep(1.0 / rate_hz)
+        await asyncio.sleep(1.0 / rate_hz)  # the test's timing: a controller's setpoint rate
 
 
 async def fly_to(
@@ -117,4 +117,4 @@ async def fly_to(
             here = link.position_ned
             if here is not None and math.dist(here, target) < tolerance_m:
                 return
-            await asyncio.sleep(1.0 / rate_hz)
+            await asyncio.sleep(1.0 / rate_hz)  # the test's timing: a controller's setpoint rate

@@ -288,7 +288,7 @@ async def test_pipebot_hil_serves_the_autopilot(
         )
         try:
             assert proc.stdout is not None
-            async with asyncio.timeout(15.0):
+            async with asyncio.timeout(60.0):
                 line = await proc.stdout.readline()
             ready = json.loads(line)
             assert ready["ports"]["autopilot"] == f"udpin://127.0.0.1:{udp_port}"

@@ -42,7 +42,7 @@ async def test_slow_subscriber_drops_oldest_and_is_counted() -> None:
 
     with bus.subscribe("s", maxsize=10, name="slow") as slow:
         task = asyncio.create_task(fast())
-        await asyncio.sleep(0)
+        await asyncio.sleep(0)  # one loop turn, not time: fast() is waiting on its queue
         for i in range(100):
             bus.publish("s", State(x=float(i)))
         await asyncio.wait_for(task, 2)

@@ -33,6 +33,7 @@ from pipebotd.control.base import (
 )
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.hil  # STM32 emulator on a pty
 
@@ -133,10 +134,15 @@ async def roll(scenario: Scenario, directory: Path, s: Start, gains: BaseGains) 
                         pose, dt, at_array_end=tel.at_array_end if tel is not None else False
                     )
                     await asyncio.wait_for(client.command(cmd.v_ref_m_s, cmd.gamma_ref_rad), 1.0)
-                    await asyncio.sleep(period)
+                    await asyncio.sleep(period)  # the test's timing: the 20 Hz control loop
             out.duration_s = loop.time() - t0
             await asyncio.wait_for(client.command(0.0, 0.0), 1.0)
-            await asyncio.sleep(0.5)  # the rollers decelerate (0.4 m/s² from ≤ 0.18 m/s)
+            # the rollers decelerate (0.4 m/s² from ≤ 0.18 m/s)
+            await wait_until(
+                lambda: (t := client.telemetry) is not None and t.roller_speed_m_s == 0.0,
+                5.0,
+                message="the rollers stop",
+            )
             out.final = truth()
         finally:
             client_task.cancel()

@@ -15,6 +15,7 @@ from drivers.herkulex.client import HerkulexBus
 from drivers.herkulex.codec import Ram
 from drivers.microservo.client import MicroServoBus
 from pipebotd.hil.launcher import HilControl
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.hil  # the pipebot-hil process
 
@@ -49,7 +50,7 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
     )
     try:
         assert proc.stdout is not None
-        async with asyncio.timeout(15.0):
+        async with asyncio.timeout(60.0):
             ready = json.loads(await proc.stdout.readline())
         assert ready["event"] == "hil_ready"
         ports = read_ports(ports_json)
@@ -73,9 +74,14 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
             await micro.torque(micro.joints.values(), "on")
             await herk.move_joints({"shoulder_pitch": 0.2, "elbow": 0.3}, 0.2)
             await micro.move_joints({"linear_guide": 0.05, "wrist_roll": -0.2}, 0.3)
-            await asyncio.sleep(0.6)
-            world = (await control.request({"cmd": "state"}))["world"]
-            joints = world["joints"]
+            goals = {"shoulder_pitch": 0.2, "elbow": 0.3, "linear_guide": 0.05, "wrist_roll": -0.2}
+
+            async def arrived() -> dict[str, dict[str, float]] | None:
+                joints = (await control.request({"cmd": "state"}))["world"]["joints"]
+                done = all(abs(joints[j]["position"] - q) < 0.01 for j, q in goals.items())
+                return joints if done else None
+
+            joints = await wait_until(arrived, 10.0, interval_s=0.05, message="the goals reached")
             assert joints["shoulder_pitch"]["position"] == pytest.approx(0.2, abs=0.01)
             assert joints["elbow"]["position"] == pytest.approx(0.3, abs=0.01)
             assert joints["linear_guide"]["position"] == pytest.approx(0.05, abs=0.001)
@@ -84,9 +90,12 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
             await herk.write_ram(3, Ram.OVERLOAD_DETECTION_PERIOD, bytes((10,)))
             await control.request({"cmd": "block_joint", "joint": "elbow", "blocked": True})
             await herk.move_joints({"elbow": 1.0}, 0.1)
-            await asyncio.sleep(0.5)
-            status = await herk.read_status(3)
-            assert status.overloaded and not status.motor_on
+
+            async def overloaded() -> bool:
+                status = await herk.read_status(3)
+                return status.overloaded and not status.motor_on
+
+            await wait_until(overloaded, 10.0, interval_s=0.05, message="the elbow overloads")
             # faults through the control socket reach the emulator
             await control.request(
                 {"cmd": "fault", "device": "microservo", "set": {"garbage_next": 2}}
@@ -95,7 +104,7 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
             assert (await micro.read_state(2)).torque_on
             # the inspection probe shares the micro-servo chain (address 4, v1.1)
             first = await micro.read_probe()
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(0.05)  # the test's timing: 50 ms of 200 Hz sampling
             probe = await micro.read_probe()
             assert not probe.contact and probe.reading == 0.0  # parked at home, in free air
             assert probe.counter > first.counter

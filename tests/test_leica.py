@@ -17,6 +17,7 @@ from drivers.leica.emulator import StationModel, TotalStationEmulator
 from pipebotd.config.scenario import Scenario
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
+from tests.waiting import wait_until
 
 pytestmark = pytest.mark.hil  # MS50 emulator on a pty
 
@@ -37,11 +38,11 @@ class Rig:
     def events(self, kind: str) -> list[DeviceEvent]:
         return [m for _, m in self.published if isinstance(m, DeviceEvent) and m.kind == kind]
 
-    async def next_fixes(self, n: int, timeout_s: float = 3.0) -> list[TotalStationFix]:
+    async def next_fixes(self, n: int, timeout_s: float = 10.0) -> list[TotalStationFix]:
         start = len(self.fixes())
-        async with asyncio.timeout(timeout_s):
-            while len(self.fixes()) < start + n:
-                await asyncio.sleep(0.01)
+        await wait_until(
+            lambda: len(self.fixes()) >= start + n, timeout_s, message=f"{n} more fixes"
+        )
         return self.fixes()[start : start + n]
 
 
@@ -94,7 +95,7 @@ async def move(world: World, velocity: tuple[float, float, float], seconds: floa
     t_end = loop.time() + seconds
     last = loop.time()
     while loop.time() < t_end:
-        await asyncio.sleep(0.01)
+        await asyncio.sleep(0.01)  # the test's timing: the prism moves at 100 Hz
         now = loop.time()
         world.vehicle.position_e = world.vehicle.position_e + np.array(velocity) * (now - last)
         last = now
@@ -137,7 +138,7 @@ async def test_fast_prism_degrades_then_loses_lock_and_is_reacquired(rig: Rig) -
     async def watch(speed: float) -> list[TotalStationFix]:
         async with asyncio.TaskGroup() as tg:
             tg.create_task(move(rig.world, (speed, 0.0, 0.0), 0.6))
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(0.3)  # the test's timing: fixes from the second half of the move
             got = await rig.next_fixes(4)
         return got
 
@@ -146,7 +147,10 @@ async def test_fast_prism_degrades_then_loses_lock_and_is_reacquired(rig: Rig) -
     lost = await watch(8.0)
     assert any(f.quality != "good" for f in lost)
     assert rig.emu.lock_losses >= 1
-    await asyncio.sleep(1.0)
+    # at rest again: the client reacquires
+    await wait_until(
+        lambda: (f := rig.fixes()) and f[-1].quality == "good", 10.0, message="a good fix again"
+    )
     fixes = await rig.next_fixes(5)
     assert fixes[-1].quality == "good"
 
@@ -154,13 +158,15 @@ async def test_fast_prism_degrades_then_loses_lock_and_is_reacquired(rig: Rig) -
 async def test_blocked_line_of_sight_is_lost_until_it_clears(rig: Rig) -> None:
     await rig.next_fixes(2)
     rig.world.prism_blocked = True
-    await asyncio.sleep(0.8)  # beyond the 0.3 s prediction
+    await asyncio.sleep(0.8)  # the test's timing: beyond the 0.3 s prediction
     fixes = await rig.next_fixes(3)
     assert all(f.quality == "lost" for f in fixes)
     assert {f.rc_name for f in fixes} <= {"TMC_DIST_ERROR", "TMC_ANGLE_OK"}
     assert any(e.detail in ("AUT_NO_TARGET",) for e in rig.events("no_target"))
     rig.world.prism_blocked = False
-    await asyncio.sleep(0.8)
+    await wait_until(
+        lambda: (f := rig.fixes()) and f[-1].quality == "good", 10.0, message="a good fix again"
+    )
     fixes = await rig.next_fixes(3)
     assert fixes[-1].quality == "good" and rig.client.reacquisitions >= 1
 
@@ -190,8 +196,11 @@ async def test_corruption_is_caught_by_the_crc_and_survived(rig: Rig) -> None:
 
 async def test_silent_instrument_restarts_the_session(rig: Rig) -> None:
     rig.emu.faults.update({"silent": True})
-    await asyncio.sleep(1.2)
-    assert rig.events("session_failed") and not rig.client.tracking
+    await wait_until(
+        lambda: rig.events("session_failed") and not rig.client.tracking,
+        10.0,
+        message="the session fails",
+    )
     rig.emu.faults.update({"silent": False})
     await rig.client.wait_tracking(5.0)
     assert (await rig.next_fixes(2))[-1].quality == "good"
@@ -200,8 +209,11 @@ async def test_silent_instrument_restarts_the_session(rig: Rig) -> None:
 
 async def test_unplug_and_replug(rig: Rig) -> None:
     rig.port.unplug()
-    await asyncio.sleep(0.3)
-    assert not rig.client.tracking and rig.events("disconnected")
+    await wait_until(
+        lambda: not rig.client.tracking and rig.events("disconnected"),
+        5.0,
+        message="disconnected",
+    )
     rig.port.replug()
     await rig.client.wait_tracking(5.0)
     assert (await rig.next_fixes(2))[-1].quality == "good"
@@ -308,9 +320,7 @@ async def test_client_over_a_socket_relay(paper_scenario: Scenario) -> None:
         tasks = [tg.create_task(emu.run()), tg.create_task(client.run())]
         try:
             await client.wait_tracking(5.0)
-            async with asyncio.timeout(3):
-                while len(fixes) < 5:
-                    await asyncio.sleep(0.02)
+            await wait_until(lambda: len(fixes) >= 5, 10.0, message="5 fixes over the socket")
         finally:
             for t in tasks:
                 t.cancel()

@@ -95,7 +95,7 @@ async def test_lock_is_lost_when_blocked_and_prediction_times_out(bench: Bench) 
     bench.emu.sample()
     assert bench.call(Rpc.MOT_ReadLockStatus).values == ("2",)
     assert bench.call(Rpc.TMC_GetCoordinate, "100", "1").rc == Rc.TMC_ANGLE_OK
-    await asyncio.sleep(0.35)
+    await asyncio.sleep(0.35)  # the instrument's timing: past its 0.3 s prediction
     bench.emu.sample()
     assert bench.call(Rpc.MOT_ReadLockStatus).values == ("0",)
     assert bench.call(Rpc.TMC_GetCoordinate, "100", "1").rc == Rc.TMC_DIST_ERROR

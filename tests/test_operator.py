@@ -24,6 +24,7 @@ from pipebotd.operator.handler import TaskManagerHandler
 from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
 from pipebotd.operator.server import OperatorError, OperatorServer, RequestRefused
 from pipebotd.operator.status import mission_status
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -272,7 +273,7 @@ class Broken:
         raise RequestRefused("already RUNNING")
 
     async def pause(self) -> str:
-        await asyncio.sleep(10)
+        await asyncio.sleep(10)  # a request that hangs: the server's own timeout answers
         return "never"
 
     async def resume(self) -> str:
@@ -319,7 +320,7 @@ async def test_closing_drops_idle_clients_and_removes_the_socket(sock_dir: Path)
         assert await c.reader.read() == b""
         await c.close()
         for _ in range(5):
-            await asyncio.sleep(0)
+            await asyncio.sleep(0)  # loop turns, not time: the cancelled client tasks finish
     finally:
         loop.set_exception_handler(None)
     assert problems == []  # no "Exception in callback" from a cancelled client task
@@ -349,10 +350,7 @@ async def test_run_serves_until_cancelled(sock_dir: Path) -> None:
     server = OperatorServer(sock_dir / "op.sock", Broken(), lambda t, m: None)
     async with asyncio.TaskGroup() as tg:
         task = tg.create_task(server.run())
-        for _ in range(100):
-            if server.path.exists():
-                break
-            await asyncio.sleep(0.01)
+        await wait_until(server.path.exists, 10.0, message=f"{server.path} created")
         c = await connect(server)
         assert (await c.request(request="abort"))["ok"]
         await c.close()

@@ -14,7 +14,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +38,7 @@ from pipebotd.foxglove import Log, LogLevel, Pose, PoseInFrame, Time, Vector3
 from pipebotd.mission.messages import VehicleSample
 from pipebotd.recorder import schema_info
 from pipebotd.scene import site_frames, site_scene
+from tests.waiting import wait_until_sync
 
 ROOT = Path(__file__).resolve().parent.parent
 FOXGLOVE_SCHEMAS = Path(__file__).parent / "data" / "foxglove"
@@ -107,11 +107,11 @@ rec = Recorder(C(directory=Path(sys.argv[1]), flush_interval_s=0.1, chunk_size_b
                metadata=run_metadata("{}", sc), name="killed")
 print(rec.start(), flush=True)
 bus = Bus(); bus.add_listener(rec.listener)
-for i, (topic, msg, t) in enumerate(nominal_run(sc)):
+events = list(nominal_run(sc))
+for topic, msg, t in events[: len(events) // 2]:  # cut off mid-mission
     bus.publish(topic, msg, log_time_ns=t)
-    if i % 5 == 0:
-        time.sleep(0.01)
-time.sleep(60)
+print("half published", flush=True)
+time.sleep(60)  # killed while it waits
 """
 
 
@@ -127,7 +127,15 @@ def killed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     assert proc.stdout is not None
     path = Path(proc.stdout.readline().strip())
-    time.sleep(1.5)
+    assert proc.stdout.readline().strip() == "half published"
+
+    def phases_on_disk() -> bool:  # the writer flushes its chunks every 0.1 s
+        try:
+            return len(info(path).phases) > 0
+        except Exception:  # a chunk still being written
+            return False
+
+    wait_until_sync(phases_on_disk, 30.0, interval_s=0.1, message="phases flushed to disk")
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
     proc.stdout.close()
@@ -212,6 +220,7 @@ def test_info_reads_only_the_chunks_of_its_topics(nominal: Path, tmp_path: Path)
     assert not check(bad).ok
 
 
+@pytest.mark.hil
 def test_info_on_dry_run_and_killed(dry_run: Path, killed: Path) -> None:
     rep = info(dry_run)
     assert rep.finished and rep.software == "pipebotd" and len(rep.config_digest) == 16
@@ -380,6 +389,7 @@ def test_flatten_keeps_long_lists_in_one_cell() -> None:
 
 
 # -- check ---------------------------------------------------------------------------------------
+@pytest.mark.hil
 def test_check_passes_whole_recordings(
     nominal: Path, dry_run: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -570,6 +580,7 @@ def _validators() -> dict[str, list[Any]]:
     return out
 
 
+@pytest.mark.hil
 def test_recorded_foxglove_messages_match_foxglove_published_schemas(
     nominal: Path, dry_run: Path
 ) -> None:

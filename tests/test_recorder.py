@@ -21,6 +21,7 @@ from pipebotd.config.models import Recorder as RecorderConfig
 from pipebotd.foxglove import Log, LogLevel, Time
 from pipebotd.recorder import Recorder
 from pipebotd.scene import site_frames, site_scene
+from tests.waiting import wait_until_sync
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -106,7 +107,7 @@ def test_rotation_by_size(tmp_path: Path) -> None:
     for i in range(6000):
         bus.publish("raw", RawFrame.of("x", "rx", os.urandom(300)))
         if i % 500 == 0:
-            time.sleep(0.06)  # let the writer close chunks and check the size
+            time.sleep(0.06)  # the test's timing: bursts 60 ms apart, the writer rotates between
     stats = rec.stop()
     assert len(stats.files) >= 2
     total = sum(len(read_all(Path(f))[1]) for f in stats.files)
@@ -120,10 +121,12 @@ def test_disk_guard_stops_cleanly_and_raises_an_alarm(tmp_path: Path) -> None:
     path = rec.start()
     bus = Bus()
     bus.add_listener(rec.listener)
-    deadline = time.monotonic() + 5
-    while not alarms and time.monotonic() < deadline:
+
+    def publish_until_alarm() -> list[str]:
         bus.publish("s", BaseState(speed_m_s=0.1, steering_rad=0))
-        time.sleep(0.01)
+        return alarms
+
+    wait_until_sync(publish_until_alarm, 20.0, message="the disk-guard alarm")
     rec.stop()
     assert alarms and "recording stopped" in alarms[0]
     read_all(path)  # finished, readable
@@ -160,7 +163,9 @@ bus = Bus(); bus.add_listener(rec.listener)
 i = 0
 while True:
     bus.publish("s", BaseState(speed_m_s=i, steering_rad=0.0)); i += 1
-    time.sleep(0.001)
+    if i == 2000:
+        print("2000 published", flush=True)
+    time.sleep(0.001)  # a 1 kHz stream
 """
 
 
@@ -170,7 +175,8 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
     )
     assert proc.stdout is not None
     path = Path(proc.stdout.readline().strip())
-    time.sleep(3.0)
+    assert proc.stdout.readline().strip() == "2000 published"
+    time.sleep(1.0)  # the test's timing: killed while it writes, a second later
     killed_at = time.time_ns()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
