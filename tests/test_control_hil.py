@@ -94,7 +94,7 @@ async def roll(scenario: Scenario, directory: Path, s: Start, gains: BaseGains) 
     port = PtyPort("rolling-base", emu, directory, 115200)
     port.open()
     client = RollingBaseClient(
-        port.path, 115200, lambda _t, _m: None, request_timeout_s=0.5, reconnect_interval_s=0.05
+        port.path, 115200, lambda _t, _m: None, request_timeout_s=1.0, reconnect_interval_s=0.05
     )
 
     def truth() -> BasePose:

@@ -59,12 +59,12 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
         herk = HerkulexBus(
             ports["herkulex"],
             joints={"shoulder_pitch": 1, "shoulder_yaw": 2, "elbow": 3},
-            request_timeout_s=0.2,
+            request_timeout_s=1.0,  # generous: the HIL process shares a loaded machine
         )
         micro = MicroServoBus(
             ports["microservo"],
             joints={"wrist_roll": 1, "wrist_pitch": 2, "linear_guide": 3},
-            request_timeout_s=0.2,
+            request_timeout_s=1.0,  # generous: the HIL process shares a loaded machine
         )
         tasks = [asyncio.create_task(herk.run()), asyncio.create_task(micro.run())]
         try:

@@ -65,7 +65,7 @@ async def rig(paper_scenario: Scenario, hil_dir: Path) -> AsyncIterator[Rig]:
         port.path,
         115200,
         lambda t, m: published.append((t, m)),
-        request_timeout_s=0.5,  # generous: the suite runs on a loaded 2-core machine
+        request_timeout_s=1.0,  # generous: the suite runs on a loaded 2-core machine
         reconnect_interval_s=0.05,
     )
     r = Rig(world, emu, port, client, published)

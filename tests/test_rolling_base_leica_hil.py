@@ -46,14 +46,15 @@ async def test_base_and_station_under_pipebot_hil(paper_scenario: Scenario, hil_
         ports = server.port_map()
         ctl = HilControl(ports["control"])
         s = paper_scenario.total_station_e
-        base = RollingBaseClient(ports["rolling-base"], 115200, publish, request_timeout_s=0.1)
+        # generous deadlines: the suite runs on loaded machines (the test is not about them)
+        base = RollingBaseClient(ports["rolling-base"], 115200, publish, request_timeout_s=1.0)
         station = TotalStationClient(
             ports["total-station"],
             115200,
             publish,
             poll_hz=10.0,
             station_e=(s[0], s[1], s[2]),
-            request_timeout_s=0.3,
+            request_timeout_s=1.0,
             reacquire_interval_s=0.3,
         )
         station.set_attitude(0.0, 0.0, 0.0)

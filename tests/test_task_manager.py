@@ -878,6 +878,8 @@ def check_invariants(before: MissionState, after: MissionState, out: tuple[Actio
         ), out
 
 
+# ~12 s of CPU: on a loaded 2-core machine that is minutes of wall time
+@pytest.mark.timeout(900)
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(events(), max_size=60), st.sampled_from(["continue", "abort"]))
 def test_random_event_sequences_keep_the_machine_valid(templates: list[Any], on_fault: str) -> None:
