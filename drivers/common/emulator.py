@@ -107,12 +107,24 @@ class ByteEmulator:
             if not self.faults.split:
                 self._raw_write(data)
                 return
+            # Pieces of 1-4 bytes 0.5 ms apart. A wire does not slow down when the host is
+            # busy: once this loop falls 2 ms behind that schedule, the rest of the frame
+            # goes out at once, so a split frame never takes longer than its schedule plus
+            # one loop turn (pieces paced by loop turns alone let 50 Hz split telemetry
+            # queue up behind the wire lock on a loaded machine, and an ACK wait > 1 s).
+            loop = asyncio.get_running_loop()
+            due = loop.time()
             i = 0
             while i < len(data):
                 n = self.rng.randint(1, 4)
                 self._raw_write(data[i : i + n])
                 i += n
-                await asyncio.sleep(0.0005)
+                due += 0.0005
+                late = loop.time() - due
+                if late > 0.002 and i < len(data):
+                    self._raw_write(data[i:])
+                    break
+                await asyncio.sleep(max(0.0, -late))
 
     def _raw_write(self, data: bytes) -> None:
         if self._write is not None:

@@ -407,8 +407,15 @@ def main() -> int:
         + (f" (failed at {max(failed):g} %)" if failed else "")
     )
 
-    un = [r for r in runs if r.quota_pct is None]
+    un_all = [r for r in runs if r.quota_pct is None]
+    un = [r for r in un_all if r.ok] or un_all
     print("\n-- targets (issue 18) --")
+    if un and not un[0].ok:
+        print(
+            "  (no unconfined run succeeded: the CPU below is over failed runs of "
+            + ", ".join(f"{r.wall_s:.0f} s" for r in un)
+            + ", not a whole mission)"
+        )
     if un:
         main_pct = mean([r.cpu["main"] for r in un])
         proc_pct = mean([r.cpu["process"] for r in un])
