@@ -268,6 +268,9 @@ def one_run(
     }
     run.threads = tracks["daemon"].thread_report(daemon.pid)
     run.cpu["main"] = run.threads.get("main", float("nan"))
+    # CPU seconds too: on a loaded machine the same work spreads over a longer run
+    run.cpu["process_s"] = run.cpu["process"] / 100.0 * d.get("seconds", float("nan"))
+    run.cpu["main_s"] = run.cpu["main"] / 100.0 * d.get("seconds", float("nan"))
     if summary_path.exists():
         summary: dict[str, Any] = json.loads(summary_path.read_text())
         run.lag_ms = summary.get("loop_lag_ms", {})
@@ -312,7 +315,8 @@ def print_run(run: Run) -> None:
     print(
         f"{run.label:<18} {outcome} exit {run.exit_code}  {run.wall_s:5.0f} s  "
         f"lag p50/p99/max {fmt_lag(run.lag_ms)} ms (idle loop {fmt_lag(run.baseline_ms)})  "
-        f"cpu process {run.cpu['process']:5.1f} % main {run.cpu['main']:5.1f} %{thr}",
+        f"cpu process {run.cpu['process']:5.1f} % main {run.cpu['main']:5.1f} % "
+        f"({run.cpu['process_s']:.1f} / {run.cpu['main_s']:.1f} s){thr}",
         flush=True,
     )
     if not run.ok:
