@@ -6,10 +6,15 @@ import asyncio
 import sys
 from pathlib import Path
 
+import pytest
+
 from pipebotd.hil.inject import parse_assignments
 from pipebotd.hil.launcher import HilControl
 from tests.conftest import ROOT
 from tests.mission_rig import hil_process
+from tests.waiting import wait_until
+
+pytestmark = pytest.mark.hil  # pipebot-hil in its own process
 
 SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
 
@@ -50,9 +55,11 @@ async def test_fault_for_seconds_is_set_then_restored(tmp_path: Path) -> None:
             _cli("fault", "--control", path, "herkulex", "silent=true", "--for", "1.5")
         )
         ctl = HilControl(path)
-        async with asyncio.timeout(20):
-            while not (await ctl.request({"cmd": "switches"}))["switches"]["herkulex"]["silent"]:
-                await asyncio.sleep(0.05)
+
+        async def silent() -> bool:
+            return bool((await ctl.request({"cmd": "switches"}))["switches"]["herkulex"]["silent"])
+
+        await wait_until(silent, 20.0, 0.05, message="the herkulex emulator goes silent")
         rc, out, _ = await task
         assert rc == 0, out
         assert "herkulex: silent=true" in out and "back to silent=false after 1.5 s" in out

@@ -114,7 +114,7 @@ def test_rotation_by_size(tmp_path: Path) -> None:
     for i in range(6000):
         bus.publish("raw", RawFrame.of("x", "rx", os.urandom(300)))
         if i % 500 == 0:
-            time.sleep(0.06)  # let the writer close chunks and check the size
+            time.sleep(0.06)  # the test's timing: bursts 60 ms apart, the writer rotates between
     stats = rec.stop()
     assert len(stats.files) >= 2
     total = sum(len(read_all(Path(f))[1]) for f in stats.files)
@@ -233,7 +233,9 @@ bus = Bus(); bus.add_listener(rec.listener)
 i = 0
 while True:
     bus.publish("s", BaseState(speed_m_s=i, steering_rad=0.0)); i += 1
-    time.sleep(0.001)
+    if i == 2000:
+        print("2000 published", flush=True)
+    time.sleep(0.001)  # a 1 kHz stream
 """
 
 
@@ -243,7 +245,8 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
     )
     assert proc.stdout is not None
     path = Path(proc.stdout.readline().strip())
-    time.sleep(3.0)
+    assert proc.stdout.readline().strip() == "2000 published"
+    time.sleep(1.0)  # the test's timing: killed while it writes, a second later
     killed_at = time.time_ns()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)

@@ -8,8 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import ROOT
 from tests.test_recorder import small_tmpfs
+
+pytestmark = pytest.mark.hil  # whole dry-runs
 
 COMPACT = ROOT / "config" / "scenarios" / "compact-one-array.toml"
 

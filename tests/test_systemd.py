@@ -193,6 +193,7 @@ def test_udev_rules_give_each_device_a_stable_link() -> None:
 SECCOMP = ctypes.util.find_library("seccomp")
 
 
+@pytest.mark.hil  # a whole dry-run
 @needs_analyze
 @pytest.mark.skipif(SECCOMP is None, reason="libseccomp is not installed")
 def test_the_daemon_flies_under_the_units_own_syscall_filter(tmp_path: Path) -> None:

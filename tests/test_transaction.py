@@ -39,6 +39,7 @@ from pipebotd.config.scenario import Scenario
 from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 from pipebotd.mission.arm_ops import HERKULEX_JOINTS, MICRO_JOINTS, ArmError, ArmIo
+from tests.waiting import wait_until
 
 
 @dataclass(frozen=True)
@@ -140,14 +141,6 @@ def same(reply: Reply) -> Reply:
     return reply
 
 
-async def wait_for(cond: Callable[[], bool], timeout_s: float = 2.0) -> None:
-    """Poll ``cond`` until true (the shared wait helper of issue 18 will replace this)."""
-    deadline = asyncio.get_running_loop().time() + timeout_s
-    while not cond():
-        assert asyncio.get_running_loop().time() < deadline, "condition not met in time"
-        await asyncio.sleep(0.002)
-
-
 # --------------------------------------------------------------- late replies
 
 
@@ -179,7 +172,7 @@ async def test_cancelled_request_leaves_no_answer_for_the_next() -> None:
     peer = Peer(deque([0.015]))
     txn = engine(peer, timeout_s=0.05)
     task = asyncio.create_task(txn.transact(unsequenced(peer, 3), same, what="a", idempotent=True))
-    await wait_for(lambda: len(peer.writes) == 1)
+    await wait_until(lambda: len(peer.writes) == 1)
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
@@ -194,7 +187,7 @@ async def test_cancelled_waiter_passes_the_line_on() -> None:
     peer = Peer(deque([0.03]))
     txn = engine(peer, timeout_s=0.1)
     first = asyncio.create_task(txn.transact(unsequenced(peer, 1), same, what="1", idempotent=True))
-    await wait_for(lambda: len(peer.writes) == 1)
+    await wait_until(lambda: len(peer.writes) == 1)
     queued = asyncio.create_task(
         txn.transact(unsequenced(peer, 2), same, what="2", idempotent=True)
     )
@@ -237,7 +230,7 @@ async def test_no_answer_is_ever_a_stale_one(
             continue
         assert reply is not None and reply.n == made.indices[-1]
     delivered = len(peer.writes) - peer.dropped
-    await wait_for(lambda: txn.answered + txn.late_replies == delivered)
+    await wait_until(lambda: txn.answered + txn.late_replies == delivered)
 
 
 @settings(max_examples=15, deadline=None)
@@ -373,7 +366,7 @@ async def test_closed_port_fails_at_once_and_port_loss_fails_the_pending() -> No
         await txn.transact(unsequenced(peer, 1), same, what="r", idempotent=True)
     peer.up = True
     task = asyncio.create_task(txn.transact(unsequenced(peer, 1), same, what="r", idempotent=True))
-    await wait_for(lambda: len(peer.writes) == 1)
+    await wait_until(lambda: len(peer.writes) == 1)
     txn.fail(NotConnected("port lost"))
     with pytest.raises(NotConnected):
         await task
@@ -414,16 +407,16 @@ async def test_priority_request_jumps_the_queue() -> None:
     peer = Peer(deque([0.2]), default_delay_s=0.001)
     txn = engine(peer, timeout_s=0.5)
     first = asyncio.create_task(txn.transact(unsequenced(peer, 1), same, what="1", idempotent=True))
-    await wait_for(lambda: len(peer.writes) == 1)
+    await wait_until(lambda: len(peer.writes) == 1)
     queued = [
         asyncio.create_task(txn.transact(unsequenced(peer, k), same, what="q", idempotent=True))
         for k in (2, 3, 4)
     ]
-    await wait_for(lambda: txn.arbiter.waiting == 3)
+    await wait_until(lambda: txn.arbiter.waiting == 3)
     urgent = asyncio.create_task(
         txn.transact(unsequenced(peer, 9), same, what="stop", idempotent=False, priority=True)
     )
-    await wait_for(lambda: txn.arbiter.waiting == 4)
+    await wait_until(lambda: txn.arbiter.waiting == 4)
     assert len(peer.writes) == 1  # all four queued while the first is on the wire
     await asyncio.gather(first, urgent, *queued)
     assert [w[0] for w in peer.writes] == [1, 9, 2, 3, 4]
@@ -501,6 +494,7 @@ def late(emulators: Iterable[HerkulexEmulator | MicroServoEmulator], late_s: flo
         emu.faults.update({"late_next": 1, "late_s": late_s})
 
 
+@pytest.mark.hil  # both arm emulators on ptys
 async def test_one_late_reply_per_chain_is_no_fault_and_no_failed_bring_up(
     hil_dir: Path, paper_scenario: Scenario
 ) -> None:
@@ -513,13 +507,14 @@ async def test_one_late_reply_per_chain_is_no_fault_and_no_failed_bring_up(
         reading = await a.io.read()
         assert not reading.faults and set(reading.overloads) >= set(MICRO_JOINTS)
         assert a.hx.timeouts == 1 and a.ms.timeouts == 2
-        await wait_for(lambda: a.hx.late_replies == 1 and a.ms.late_replies == 2)
+        await wait_until(lambda: a.hx.late_replies == 1 and a.ms.late_replies == 2)
         assert not a.hx.silent and not a.ms.silent
         for _ in range(3):  # the lines are clean: the next reads are answered first time
             await a.io.read()
         assert a.hx.timeouts == 1 and a.ms.timeouts == 2
 
 
+@pytest.mark.hil  # both arm emulators on ptys
 async def test_sustained_silence_is_an_arm_error_within_the_derived_deadline(
     hil_dir: Path, paper_scenario: Scenario
 ) -> None:
@@ -534,6 +529,7 @@ async def test_sustained_silence_is_an_arm_error_within_the_derived_deadline(
         assert 0.3 <= loop.time() - t0 <= a.io.read_deadline_s
 
 
+@pytest.mark.hil  # both arm emulators on ptys
 async def test_bring_up_waits_out_a_chain_silent_at_start_up(
     hil_dir: Path, paper_scenario: Scenario
 ) -> None:
