@@ -35,6 +35,7 @@ from pipebotd.scene import site_frames, site_scene
 
 log = get_logger("pipebotd.app")
 
+LOOP_SWITCH_INTERVAL_S = 0.0005
 SERIAL_SECTIONS = ("herkulex", "microservo", "rolling_base", "total_station")
 
 
@@ -357,4 +358,25 @@ def run_daemon(
             for sig in (signal.SIGTERM, signal.SIGINT):
                 loop.remove_signal_handler(sig)
 
-    return asyncio.run(main())
+    # A thread computing in Python (the recorder serialising a batch, a trajectory planned
+    # with asyncio.to_thread, MAVSDK's callback thread) holds the GIL for up to the switch
+    # interval each time the loop wants it back: 5 ms by default, which alone exceeded the
+    # loop's 1 ms budget per callback. 0.5 ms costs nothing measurable when uncontended.
+    sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
+    with asyncio.Runner(loop_factory=event_loop_factory()) as runner:
+        return runner.run(main())
+
+
+def event_loop_factory() -> Callable[[], asyncio.AbstractEventLoop] | None:
+    """uvloop's event loop where it is installed (asyncio's default otherwise).
+
+    The daemon's loop carries a few thousand callbacks, timers and wake-ups a second
+    (serial frames, MAVSDK samples, the 50 Hz control loops); uvloop runs that
+    machinery in C (libuv) and measured about half the main thread's CPU of the
+    pure-Python selector loop on the paper dry-run (tools/bench/dry_run.py).
+    """
+    try:
+        import uvloop
+    except ImportError:
+        return None
+    return uvloop.new_event_loop

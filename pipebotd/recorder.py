@@ -12,6 +12,7 @@ cleanly (file finished, alarm raised) when free disk space runs low.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import json
 import shutil
@@ -31,6 +32,18 @@ from pipebotd.bus import Envelope
 from pipebotd.config.models import Recorder as RecorderConfig
 
 Serializer = Callable[[Any], bytes]
+
+
+def name_native_thread(name: str) -> None:
+    """Give the calling thread a kernel name (``/proc/PID/task/TID/comm``, top, py-spy).
+
+    Python 3.11 names threads for itself only; per-thread CPU figures need the kernel's.
+    """
+    try:
+        libc = ctypes.CDLL(None)
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
 
 
 @dataclass(frozen=True)
@@ -208,6 +221,7 @@ class Recorder:
         self.stats.bytes_written += len(data)
 
     def _run(self) -> None:
+        name_native_thread("recorder")
         try:
             self._loop()
         except BaseException as exc:  # reported by stop()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import grp
 import json
 import os
@@ -16,12 +17,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mission_plans import inspection_plan
 
 from pipebotd.mission import task_manager as tm
 from pipebotd.operator import ctl
 from pipebotd.operator.handler import TaskManagerHandler
-from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
+from pipebotd.operator.protocol import BaseTeleop, OperatorStatus, ProtocolError, parse_request
 from pipebotd.operator.server import OperatorError, OperatorServer, RequestRefused
 from pipebotd.operator.status import mission_status
 
@@ -202,6 +205,27 @@ async def test_base_teleop_refused_in_flight_and_validated(
     r = await c.request(request="base-teleop", speed=0.1, steering=0, duration=60)
     assert not r["ok"] and "duration" in r["error"]
     await c.close()
+    assert control.teleops == []
+
+
+async def test_base_teleop_refused_idle_at_home(sock_dir: Path) -> None:
+    """docs/deploy.md: landed, disarmed, paused only. IDLE at home is not paused."""
+    cfg = tm.TaskConfig()
+    control = Control()
+    control.state = tm.initial_state(tm.build_phases(inspection_plan(2), cfg), cfg)
+    control.submit(tm.VehicleReport(armed=False, airborne=False))
+    assert control.state.mode is tm.Mode.IDLE
+    async with OperatorServer(
+        sock_dir / "op.sock", TaskManagerHandler(control), lambda t, m: None
+    ) as server:
+        c = await connect(server)
+        r = await c.request(request="base-teleop", speed=0.05, steering=-10, duration=2)
+        await c.close()
+    assert r == {
+        "id": None,
+        "ok": False,
+        "error": "base-teleop only while a mission is paused (mode IDLE)",
+    }
     assert control.teleops == []
 
 
@@ -491,14 +515,12 @@ async def test_ctl_when_the_daemon_hangs_up_or_stays_silent(
 
 async def test_connections_beyond_the_limit_are_refused_politely(sock_dir: Path) -> None:
     async with OperatorServer(
-        sock_dir / "op.sock", Broken(), lambda t, m: None, max_connections=1
+        sock_dir / "op.sock", Broken(), lambda t, m: None, max_connections=1, reserved=1
     ) as server:
         first = await connect(server)
         assert (await first.request(request="abort"))["ok"]
-        second = await connect(server)
-        async with asyncio.timeout(5):
-            line = await second.reader.readline()
-        assert json.loads(line) == {
+        second = await connect(server)  # a reserved slot: one safety request, nothing else
+        assert await second.request(request="status") == {
             "id": None,
             "ok": False,
             "error": "too many operator connections",
@@ -508,6 +530,191 @@ async def test_connections_beyond_the_limit_are_refused_politely(sock_dir: Path)
         assert (await first.request(request="abort"))["ok"]
         await first.close()
         assert server.refused_connections == 1
+
+
+async def wait_until(cond: Any, timeout_s: float = 5.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while not cond():
+            await asyncio.sleep(0.01)
+
+
+async def test_idle_clients_cannot_lock_abort_out(sock_dir: Path) -> None:
+    """Eight idle connections used to lock abort out for 60 s; reconnecting renewed it."""
+    control = Control()
+    async with OperatorServer(
+        sock_dir / "op.sock", TaskManagerHandler(control), lambda t, m: None, evict_idle_s=0.2
+    ) as server:
+        idle = [await connect(server) for _ in range(8)]
+        await wait_until(lambda: len(server._clients) == 8)
+        # Fresh idle clients (not yet idle for evict_idle_s): abort gets a reserved slot.
+        c = await connect(server)
+        r = await c.request(request="pause")
+        assert r["ok"], r
+        assert await c.reader.read() == b""  # one request, then the slot is free again
+        await c.close()
+        assert server.reserved_served == 1
+        # Once they have idled, a newcomer evicts the one idle longest and stays connected.
+        await asyncio.sleep(0.3)
+        c = await connect(server)
+        assert (await c.request(request="status"))["ok"]
+        assert (await c.request(request="abort"))["ok"]
+        await c.close()
+        assert server.evicted == 1
+        async with asyncio.timeout(5):
+            assert await idle[0].reader.read() == b""  # the oldest idle one was hung up on
+        for i in idle:
+            i.writer.close()
+    assert control.state.mode in (tm.Mode.ABORTING, tm.Mode.ABORTED)
+
+
+async def test_busy_clients_cannot_lock_abort_out(sock_dir: Path) -> None:
+    """Clients that keep their slots busy: a safety request still gets through, others don't."""
+    control = Control()
+    async with OperatorServer(
+        sock_dir / "op.sock", TaskManagerHandler(control), lambda t, m: None, max_connections=2
+    ) as server:
+        busy = [await connect(server) for _ in range(2)]
+        stop = asyncio.Event()
+
+        async def chatter(c: Client) -> None:
+            while not stop.is_set():
+                await c.request(request="status")
+                await asyncio.sleep(0.01)
+
+        tasks = [asyncio.create_task(chatter(b)) for b in busy]
+        await wait_until(lambda: len(server._clients) == 2)
+        c = await connect(server)
+        assert (await c.request(request="status"))["error"] == "too many operator connections"
+        await c.close()
+        c = await connect(server)
+        assert (await c.request(request="return-home"))["ok"]
+        await c.close()
+        stop.set()
+        await asyncio.gather(*tasks)
+        for b in busy:
+            await b.close()
+    assert control.state.mode is tm.Mode.RETURNING
+
+
+async def pipelined(server: OperatorServer, n: int) -> tuple[Client, list[dict[str, Any]]]:
+    c = await connect(server)
+    c.writer.write(b'{"request": "status"}\n' * n)
+    replies = []
+    async with asyncio.timeout(20):
+        for _ in range(n):
+            replies.append(json.loads(await c.reader.readline()))
+    return c, replies
+
+
+async def test_a_pipelining_client_is_rate_limited_and_does_not_stall_the_loop(
+    sock_dir: Path,
+) -> None:
+    control = Control()
+    lags: list[float] = []
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+
+    async def ticker() -> None:
+        while not stop.is_set():
+            t = loop.time()
+            await asyncio.sleep(0)
+            lags.append(loop.time() - t)
+
+    async with OperatorServer(
+        sock_dir / "op.sock", TaskManagerHandler(control), lambda t, m: None, rate_hz=10, burst=5
+    ) as server:
+        tick = asyncio.create_task(ticker())
+        c, replies = await pipelined(server, 100)
+        stop.set()
+        await tick
+        ok = [r for r in replies if r["ok"]]
+        limited = [r for r in replies if not r["ok"]]
+        assert 5 <= len(ok) <= 10  # the burst, and what refilled meanwhile
+        assert limited and all(r["error"].startswith("rate limit") for r in limited)
+        c.writer.write(b'{"request": "abort"}\n')  # never rate-limited
+        assert json.loads(await c.reader.readline())["ok"]
+        await c.close()
+    assert server.rate_limited == len(limited)
+    # The ticker ran between the requests: no single turn took the whole batch.
+    assert len(lags) >= 100
+    assert control.state.mode in (tm.Mode.ABORTING, tm.Mode.ABORTED)
+
+
+async def test_a_flooding_client_is_hung_up_on(sock_dir: Path) -> None:
+    async with OperatorServer(
+        sock_dir / "op.sock", Broken(), lambda t, m: None, rate_hz=1, burst=1, flood_limit=20
+    ) as server:
+        c = await connect(server)
+        c.writer.write(b'{"request": "resume"}\n' * 100)
+        async with asyncio.timeout(5):
+            data = await c.reader.read()  # until the server hangs up
+        assert data.count(b"\n") == 21  # one answered, twenty refused, then EOF
+        await c.close()
+        assert server.evicted == 1
+
+
+async def test_a_client_that_does_not_read_is_dropped(sock_dir: Path) -> None:
+    control = Control()
+    async with OperatorServer(
+        sock_dir / "op.sock",
+        TaskManagerHandler(control),
+        lambda t, m: None,
+        write_timeout_s=0.2,
+        rate_hz=1e6,
+        burst=1_000_000,
+    ) as server:
+        _reader, writer = await asyncio.open_unix_connection(str(server.path))
+        # Replies of ~600 bytes each: a few thousand fill both socket buffers and the
+        # transport's high-water mark, then drain() waits for a reader that never comes.
+        writer.write(b'{"request": "status"}\n' * 4000)
+        await wait_until(lambda: server.evicted == 1, timeout_s=10)
+        await wait_until(lambda: not server._clients)
+        writer.close()
+        c = await connect(server)
+        assert (await c.request(request="abort"))["ok"]
+        await c.close()
+
+
+def test_deeply_nested_json_is_a_protocol_error() -> None:
+    for line in (b"[" * 4000, b'{"request": "status", "id": ' + b"[" * 4000 + b"]" * 4000 + b"}"):
+        with pytest.raises(ProtocolError, match="nested too deeply"):
+            parse_request(line)
+
+
+@given(st.binary(max_size=300) | st.text(max_size=200).map(str.encode))
+@settings(max_examples=300, deadline=None)
+def test_parse_request_of_any_bytes_is_a_request_or_a_protocol_error(line: bytes) -> None:
+    with contextlib.suppress(ProtocolError):
+        parse_request(line)
+
+
+async def test_any_bytes_get_an_error_reply_or_a_closed_connection(
+    served: tuple[OperatorServer, Control, Records],
+) -> None:
+    server, _control, _ = served
+    lines = [
+        b"[" * 4000 + b"\n",
+        b'{"a":' * 800 + b"\n",
+        b'{"request": "status", "id": ' + b"[" * 2000 + b"]" * 2000 + b"}\n",
+        b'{"request": "status", "id": 1' + b"0" * 4000 + b"}\n",
+        b'{"request": "status", "id": 1' + b"0" * 5000 + b"}\n",  # over the line limit
+        b"\x00\x01\x02\xff\n",
+        b'{"request": "\xff"}\n',
+        b'{"request": "status", "id": {"x": [1, 2]}}\n',
+        bytes(range(256)) + b"\n",
+    ]
+    for line in lines:
+        c = await connect(server)
+        c.writer.write(line)
+        async with asyncio.timeout(5):
+            reply = await c.reader.readline()
+        if reply:
+            obj = json.loads(reply)
+            assert isinstance(obj, dict) and isinstance(obj["ok"], bool), (line[:40], obj)
+        await c.close()
+    c = await connect(server)
+    assert (await c.request(request="status"))["ok"]  # still served
+    await c.close()
 
 
 async def test_a_failing_recorder_does_not_silence_the_operator(sock_dir: Path) -> None:

@@ -1334,4 +1334,8 @@ def base_teleop_refusal(state: MissionState) -> str | None:
         return "the vehicle is armed"
     if state.mode in ACTIVE_MODES:
         return f"a program is running ({state.mode.value}); pause first"
+    if state.mode is not Mode.PAUSED:
+        # docs/deploy.md: "landed, disarmed, paused only". Not in IDLE before a start, not
+        # after the end, not in a failsafe hold: the operator pauses a program on purpose.
+        return f"base-teleop only while a mission is paused (mode {state.mode.value})"
     return None

@@ -92,6 +92,8 @@ def parse_request(line: bytes | str) -> Request:
         obj = json.loads(line)
     except (ValueError, UnicodeDecodeError) as exc:
         raise ProtocolError(f"malformed request: not JSON ({exc})") from exc
+    except RecursionError as exc:  # "[[[[…" deeper than the parser's recursion limit
+        raise ProtocolError("malformed request: nested too deeply") from exc
     if not isinstance(obj, dict):
         raise ProtocolError("malformed request: expected a JSON object")
     name = obj.get("request")

@@ -7,6 +7,24 @@ every request line and every reply goes to ``record`` on ``operator/request`` an
 it becomes an error reply, as do malformed and unknown requests. Nothing a client
 sends can stop the server.
 
+No client can lock the safety requests out (``abort``, ``pause``, ``return-home``):
+
+- Each connection is rate-limited (a token bucket, ``rate_hz`` with a burst of
+  ``burst``): a request over the limit gets an error reply without reaching the
+  handler, except a safety request, which is always dispatched. A client that
+  keeps flooding (``flood_limit`` refusals in a row) is hung up on.
+- The server yields to the event loop after every request, so a client
+  pipelining thousands of lines cannot stall the loop (the 50 Hz control loops,
+  the failsafe monitor) for longer than one request.
+- Every write waits at most ``write_timeout_s`` for the client to read; a client
+  that does not read its replies is dropped.
+- When all ``max_connections`` slots are taken, a new connection first evicts a
+  slow client (replies unread) or the one idle longest, if idle for at least
+  ``evict_idle_s``. Failing that, it gets a reserved slot (``reserved`` of them,
+  ``reserved_timeout_s`` to send one line) that serves one safety request and
+  refuses anything else with "too many operator connections". ``pipebotctl``
+  sends one request per connection, so its ``abort`` is always heard.
+
 Use it inside the daemon's TaskGroup::
 
     server = OperatorServer(cfg.operator.socket, handler, bus.publish, group=cfg.operator.group)
@@ -24,7 +42,9 @@ import os
 import socket
 import stat
 import struct
+import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol, Self
@@ -46,6 +66,10 @@ from pipebotd.operator.protocol import (
 log = structlog.get_logger(__name__)
 
 Record = Callable[[str, object], None]
+
+SAFETY_REQUESTS = frozenset({"abort", "pause", "return-home"})
+"""Always dispatched: never rate-limited, served in a reserved slot when the server is full."""
+TOO_MANY = "too many operator connections"
 
 
 class RequestRefused(Exception):
@@ -88,6 +112,41 @@ def _peer_uid(writer: asyncio.StreamWriter) -> int | None:
     return int(uid)
 
 
+@dataclass(eq=False)
+class _Client:
+    """One connection's bookkeeping: what eviction and the rate limit look at."""
+
+    conn: int
+    writer: asyncio.StreamWriter
+    tokens: float
+    last_active: float = field(default_factory=time.monotonic)
+    """When the last request arrived (or the connection, before any)."""
+    busy: bool = False
+    """A request is being answered (not idle)."""
+    refused_in_a_row: int = 0
+    t_tokens: float = field(default_factory=time.monotonic)
+
+    def slow(self) -> bool:
+        """Replies waiting in the transport: the client does not read them."""
+        transport = self.writer.transport
+        return transport is not None and transport.get_write_buffer_size() > 0
+
+    def take_token(self, rate_hz: float, burst: float) -> bool:
+        now = time.monotonic()
+        self.tokens = min(burst, self.tokens + (now - self.t_tokens) * rate_hz)
+        self.t_tokens = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+    def drop(self) -> None:
+        """Hang up now; the connection's task ends by itself (its read sees EOF)."""
+        transport = self.writer.transport
+        if transport is not None and not transport.is_closing():
+            transport.abort()
+
+
 class OperatorServer:
     def __init__(
         self,
@@ -100,6 +159,13 @@ class OperatorServer:
         request_timeout_s: float = 5.0,
         max_connections: int = 8,
         idle_timeout_s: float = 60.0,
+        write_timeout_s: float = 2.0,
+        rate_hz: float = 20.0,
+        burst: int = 20,
+        flood_limit: int = 200,
+        evict_idle_s: float = 2.0,
+        reserved: int = 8,
+        reserved_timeout_s: float = 2.0,
     ) -> None:
         self.path = Path(path)
         self.handler = handler
@@ -109,13 +175,26 @@ class OperatorServer:
         self.request_timeout_s = request_timeout_s
         self.max_connections = max_connections
         self.idle_timeout_s = idle_timeout_s
+        self.write_timeout_s = write_timeout_s
+        self.rate_hz = rate_hz
+        self.burst = burst
+        self.flood_limit = flood_limit
+        self.evict_idle_s = evict_idle_s
+        self.reserved = reserved
+        self.reserved_timeout_s = reserved_timeout_s
         self._server: asyncio.Server | None = None
         self._connections: set[asyncio.Task[None]] = set()
+        self._clients: dict[asyncio.Task[None], _Client] = {}
+        self._in_reserved = 0
         self._closing = False
         self._ids = itertools.count(1)
         self.requests = 0
         self.errors = 0
         self.refused_connections = 0
+        self.rate_limited = 0
+        self.evicted = 0
+        """Connections hung up on to make room (slow or idle) or for flooding or not reading."""
+        self.reserved_served = 0
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -190,25 +269,38 @@ class OperatorServer:
 
     # ----------------------------------------------------------------- connections
 
+    def _evict_one(self) -> bool:
+        """Hang up on a slow client, else on the one idle longest (if idle long enough)."""
+        now = time.monotonic()
+        clients = list(self._clients.values())
+        slow = [c for c in clients if c.slow()]
+        idle = [c for c in clients if not c.busy and now - c.last_active >= self.evict_idle_s]
+        victim = slow[0] if slow else min(idle, key=lambda c: c.last_active, default=None)
+        if victim is None:
+            return False
+        self.evicted += 1
+        log.warning(
+            "operator connection dropped to make room",
+            connection=victim.conn,
+            why="not reading its replies" if victim in slow else "idle",
+        )
+        del self._clients[next(t for t, c in self._clients.items() if c is victim)]
+        victim.drop()
+        return True
+
     async def _serve_client(
         self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
     ) -> None:
         task = asyncio.current_task()
         assert task is not None
         conn = next(self._ids)
-        if len(self._connections) >= self.max_connections:
-            self.refused_connections += 1
-            with contextlib.suppress(ConnectionError, BrokenPipeError):
-                await self._reply(
-                    writer,
-                    conn,
-                    None,
-                    {"id": None, "ok": False, "error": "too many operator connections"},
-                )
-            await self._close_writer(writer)
-            return
-        self._connections.add(task)
         uid = _peer_uid(writer)
+        if len(self._clients) >= self.max_connections and not self._evict_one():
+            await self._serve_reserved(reader, writer, conn, uid)
+            return
+        client = _Client(conn, writer, tokens=float(self.burst))
+        self._connections.add(task)
+        self._clients[task] = client
         try:
             while True:
                 try:
@@ -217,34 +309,19 @@ class OperatorServer:
                 except TimeoutError:
                     return  # an idle client must not hold one of the few slots for ever
                 except (ValueError, asyncio.LimitOverrunError):
-                    self._record(
-                        "operator/request",
-                        OperatorRequestRecord(
-                            connection=conn, peer_uid=uid, line=f"<over {MAX_LINE_BYTES} bytes>"
-                        ),
-                    )
-                    await self._reply(
-                        writer,
-                        conn,
-                        None,
-                        {
-                            "id": None,
-                            "ok": False,
-                            "error": f"malformed request: line longer than {MAX_LINE_BYTES} bytes",
-                        },
-                    )
+                    await self._refuse_long_line(writer, conn, uid)
                     return
                 if not line:
                     return
-                text = line.decode("utf-8", errors="replace").rstrip("\r\n")
-                if not text.strip():
-                    continue
-                self._record(
-                    "operator/request",
-                    OperatorRequestRecord(connection=conn, peer_uid=uid, line=text),
-                )
-                name, reply = await self._answer(line)
-                await self._reply(writer, conn, name, reply)
+                client.last_active = time.monotonic()
+                client.busy = True
+                try:
+                    if not await self._one_line(writer, conn, uid, line, client):
+                        return
+                finally:
+                    client.busy = False
+                # A client pipelining requests must not hold the loop: one request per turn.
+                await asyncio.sleep(0)
         except (ConnectionError, BrokenPipeError):
             return
         except asyncio.CancelledError:
@@ -255,7 +332,118 @@ class OperatorServer:
             raise
         finally:
             self._connections.discard(task)
+            self._clients.pop(task, None)
             await self._close_writer(writer)
+
+    async def _one_line(
+        self,
+        writer: asyncio.StreamWriter,
+        conn: int,
+        uid: int | None,
+        line: bytes,
+        client: _Client | None,
+    ) -> bool:
+        """Record, answer and reply to one line; False: hang up on this client."""
+        text = line.decode("utf-8", errors="replace").rstrip("\r\n")
+        if not text.strip():
+            return True
+        self._record(
+            "operator/request",
+            OperatorRequestRecord(connection=conn, peer_uid=uid, line=text),
+        )
+        if client is not None and not client.take_token(self.rate_hz, self.burst):
+            name, reply = self._rate_limited(line)
+            if name not in SAFETY_REQUESTS:
+                client.refused_in_a_row += 1
+                await self._reply(writer, conn, name, reply)
+                if client.refused_in_a_row >= self.flood_limit:
+                    self.evicted += 1
+                    log.warning("operator client flooding: dropped", connection=conn)
+                    return False
+                return True
+        if client is not None:
+            client.refused_in_a_row = 0
+        name, reply = await self._answer(line)
+        return await self._reply(writer, conn, name, reply)
+
+    def _rate_limited(self, line: bytes) -> tuple[str | None, dict[str, Any]]:
+        try:
+            req = parse_request(line)
+        except ProtocolError as exc:
+            self.errors += 1
+            return None, {"id": _id_of(line), "ok": False, "error": str(exc)}
+        if req.request in SAFETY_REQUESTS:
+            return req.request, {}
+        self.rate_limited += 1
+        self.errors += 1
+        return req.request, {
+            "id": req.id,
+            "ok": False,
+            "error": f"rate limit: at most {self.rate_hz:g} requests/s per connection",
+        }
+
+    async def _serve_reserved(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, conn: int, uid: int | None
+    ) -> None:
+        """The server is full of busy clients: hear one safety request, refuse anything else."""
+        if self._in_reserved >= self.reserved:
+            self.refused_connections += 1
+            with contextlib.suppress(ConnectionError, BrokenPipeError, TimeoutError):
+                await self._reply(writer, conn, None, {"id": None, "ok": False, "error": TOO_MANY})
+            await self._close_writer(writer)
+            return
+        self._in_reserved += 1
+        try:
+            try:
+                async with asyncio.timeout(self.reserved_timeout_s):
+                    line = await reader.readline()
+            except (TimeoutError, ValueError, asyncio.LimitOverrunError):
+                line = b""
+            name: str | None = None
+            with contextlib.suppress(ProtocolError):
+                name = parse_request(line).request if line.strip() else None
+            if name in SAFETY_REQUESTS:
+                self.reserved_served += 1
+                await self._one_line(writer, conn, uid, line, None)
+            else:
+                self.refused_connections += 1
+                if line.strip():
+                    self._record(
+                        "operator/request",
+                        OperatorRequestRecord(
+                            connection=conn,
+                            peer_uid=uid,
+                            line=line.decode("utf-8", errors="replace").rstrip("\r\n"),
+                        ),
+                    )
+                await self._reply(
+                    writer, conn, name, {"id": _id_of(line), "ok": False, "error": TOO_MANY}
+                )
+        except (ConnectionError, BrokenPipeError):
+            pass
+        finally:
+            self._in_reserved -= 1
+            await self._close_writer(writer)
+
+    async def _refuse_long_line(
+        self, writer: asyncio.StreamWriter, conn: int, uid: int | None
+    ) -> None:
+        self._record(
+            "operator/request",
+            OperatorRequestRecord(
+                connection=conn, peer_uid=uid, line=f"<over {MAX_LINE_BYTES} bytes>"
+            ),
+        )
+        await self._reply(
+            writer,
+            conn,
+            None,
+            {
+                "id": None,
+                "ok": False,
+                "error": f"malformed request: line longer than {MAX_LINE_BYTES} bytes",
+            },
+        )
 
     def _record(self, topic: str, msg: object) -> None:
         try:
@@ -271,10 +459,11 @@ class OperatorServer:
 
     async def _reply(
         self, writer: asyncio.StreamWriter, conn: int, name: str | None, reply: dict[str, Any]
-    ) -> None:
+    ) -> bool:
+        """Send one reply; False if the client did not take it within ``write_timeout_s``."""
         try:
             data = encode(reply)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, RecursionError) as exc:
             reply = {"id": None, "ok": False, "error": f"internal error: reply not JSON: {exc}"}
             data = encode(reply)
         self._record(
@@ -287,7 +476,17 @@ class OperatorServer:
             ),
         )
         writer.write(data)
-        await writer.drain()
+        try:
+            async with asyncio.timeout(self.write_timeout_s):
+                await writer.drain()
+        except TimeoutError:
+            self.evicted += 1
+            log.warning("operator client does not read its replies: dropped", connection=conn)
+            transport = writer.transport
+            if transport is not None:
+                transport.abort()
+            return False
+        return True
 
     async def _answer(self, line: bytes) -> tuple[str | None, dict[str, Any]]:
         self.requests += 1
@@ -296,6 +495,10 @@ class OperatorServer:
         except ProtocolError as exc:
             self.errors += 1
             return None, {"id": _id_of(line), "ok": False, "error": str(exc)}
+        except Exception as exc:  # any byte sequence gets a reply, whatever breaks in parsing
+            self.errors += 1
+            log.exception("operator request not parsed")
+            return None, {"id": None, "ok": False, "error": f"malformed request: {exc!r}"[:200]}
         try:
             async with asyncio.timeout(self.request_timeout_s):
                 result = await self._dispatch(req)
@@ -346,6 +549,8 @@ class OperatorServer:
 def _id_of(line: bytes) -> Any:
     try:
         obj = json.loads(line)
-    except ValueError:
+    except (ValueError, RecursionError):
         return None
-    return obj.get("id") if isinstance(obj, dict) else None
+    ident = obj.get("id") if isinstance(obj, dict) else None
+    # Echo only a scalar id: a nested one may not even encode again.
+    return ident if ident is None or isinstance(ident, (str, int, float, bool)) else None

@@ -16,11 +16,20 @@ The daemon runs as a subprocess (``python -m pipebotd.cli --dry-run``) and start
   same 50 Hz lag measurement for the same time, so the lag figures have a ratio
   against this machine's own timer and scheduling jitter.
 
-Targets (issue 8): p99 ≤ 2 ms, CPU ≤ 20 % of one core, RSS ≤ 150 MB. The
+CPU per thread (``tools/bench/proc_cpu.py``): the main thread is the event loop,
+which holds the GIL, and is what one slow core must carry.
+
+Targets (issue 18): main thread ≤ 5 % of one core, whole process ≤ 12 %, RSS ≤
+100 MB, loop lag p99 ≤ 2 ms and max ≤ 10 ms on a quiet machine. The
 Raspberry Pi 3B+ is several times slower than a desktop core, so headroom
 (target / measured) is printed: a headroom of 1 here is not enough on the Pi.
 
-    python tools/bench/dry_run.py [--keep DIR] [--timeout-s 300]
+    python tools/bench/dry_run.py [--keep DIR] [--timeout-s 300] [--py-spy PROFILE.txt]
+
+``--py-spy`` (root, py-spy installed in the venv) records the daemon with
+``py-spy record --threads --format raw`` (no ``--idle``: samples only while a thread
+runs, so counts are CPU time) and prints the main thread's top functions
+(``tools/bench/pyspy_top.py``). py-spy's sampling costs the daemon a little CPU.
 """
 
 from __future__ import annotations
@@ -45,12 +54,17 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from proc_cpu import CpuReport, ThreadCpuSampler  # noqa: E402
+
 TICK = os.sysconf("SC_CLK_TCK")
 SAMPLE_S = 0.5
 WINDOW_S = 5.0
 TARGET_P99_MS = 2.0
-TARGET_CPU_PCT = 20.0
-TARGET_RSS_MB = 150.0
+TARGET_MAX_MS = 10.0
+TARGET_CPU_PCT = 12.0
+TARGET_MAIN_PCT = 5.0
+TARGET_RSS_MB = 100.0
 
 # The same measurement as Daemon._loop_lag_monitor, on an otherwise idle loop.
 BASELINE = r"""
@@ -245,6 +259,21 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--keep", type=Path, default=None, help="keep the recording in this directory")
     ap.add_argument("--timeout-s", type=float, default=300.0)
+    ap.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        help="run the daemon (and its HIL) at this niceness; negative needs root. On a machine "
+        "shared with other work, -10 keeps their load from failing the mission's deadlines; "
+        "CPU time figures are unaffected",
+    )
+    ap.add_argument("--py-spy", type=Path, default=None, help="record a py-spy profile here")
+    ap.add_argument(
+        "--cprofile",
+        type=Path,
+        default=None,
+        help="run the daemon under tools/bench/cprofile_daemon.py (main thread, CPU time)",
+    )
     args = ap.parse_args()
 
     tmp = tempfile.TemporaryDirectory(prefix="bench-dry-run-")
@@ -254,10 +283,12 @@ def main() -> int:
     baseline_out = work / "baseline.json"
 
     baseline = subprocess.Popen([sys.executable, "-c", BASELINE, str(baseline_out)])
+    runner = ["-m", "pipebotd.cli"]
+    if args.cprofile is not None:
+        runner = [str(ROOT / "tools/bench/cprofile_daemon.py"), str(args.cprofile), "--"]
     cmd = [
         sys.executable,
-        "-m",
-        "pipebotd.cli",
+        *runner,
         "--dry-run",
         "--record-dir",
         str(work),
@@ -269,9 +300,36 @@ def main() -> int:
     stop = threading.Event()
     t_start, wall_start_ns = time.monotonic(), time.time_ns()
     with open(work / "console.txt", "wb") as console:
-        daemon = subprocess.Popen(cmd, cwd=ROOT, stdout=console, stderr=subprocess.STDOUT)
+        daemon = subprocess.Popen(
+            cmd,
+            cwd=ROOT,
+            stdout=console,
+            stderr=subprocess.STDOUT,
+            preexec_fn=(lambda: os.nice(args.nice)) if args.nice else None,
+        )
         sampler = threading.Thread(target=sample, args=(daemon, tracks, stop), daemon=True)
         sampler.start()
+        threads = ThreadCpuSampler(daemon.pid).start()
+        spy = None
+        if args.py_spy is not None:
+            spy = subprocess.Popen(
+                [
+                    str(Path(sys.executable).parent / "py-spy"),
+                    "record",
+                    "--threads",
+                    "--nonblocking",
+                    "--rate",
+                    "200",
+                    "--format",
+                    "raw",
+                    "-o",
+                    str(args.py_spy),
+                    "-p",
+                    str(daemon.pid),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
         try:
             rc = daemon.wait(timeout=args.timeout_s)
         except subprocess.TimeoutExpired:
@@ -280,6 +338,10 @@ def main() -> int:
             print(f"dry-run did not finish in {args.timeout_s} s", file=sys.stderr)
         stop.set()
         sampler.join()
+        thread_report: CpuReport = threads.stop()
+        if spy is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                spy.wait(timeout=30)
     wall = time.monotonic() - t_start
     baseline.send_signal(signal.SIGTERM)
     baseline.wait(timeout=10)
@@ -287,7 +349,8 @@ def main() -> int:
 
     if rc != 0 or not summary_path.exists():
         print((work / "console.txt").read_text(errors="replace")[-3000:], file=sys.stderr)
-        print(f"dry-run failed (exit {rc})", file=sys.stderr)
+        print(f"dry-run failed (exit {rc}); CPU until then:", file=sys.stderr)
+        print(thread_report.table(), file=sys.stderr)
         return 1
     summary = json.loads(summary_path.read_text())
     lag_sum = summary["loop_lag_ms"]
@@ -355,12 +418,24 @@ def main() -> int:
                 f"peak (VmHWM) {r['rss_peak_mb']:5.1f} MB  over {r['seconds']:.0f} s"
             )
     print("(the HIL child is the emulators, shown for context; it is not the daemon's cost)")
+    print("\n-- daemon CPU per thread (/proc/PID/task/TID/stat, whole run) --")
+    print(thread_report.table())
 
     d = reports["daemon whole run"]
-    print("\n-- targets (issue 8), daemon only, whole run (nothing excluded) --")
+    print("\n-- targets (issue 18), daemon only, whole run (nothing excluded) --")
     print(
         f"loop lag p99 ≤ {TARGET_P99_MS} ms:    {lag_sum['p99']:6.3f} ms  "
         + verdict(lag_sum["p99"], TARGET_P99_MS)
+        + "  (noisy on a shared machine)"
+    )
+    print(
+        f"loop lag max ≤ {TARGET_MAX_MS:.0f} ms:    {lag_sum['max']:6.3f} ms  "
+        + verdict(lag_sum["max"], TARGET_MAX_MS)
+        + "  (noisy on a shared machine)"
+    )
+    print(
+        f"main thread ≤ {TARGET_MAIN_PCT:.0f} %:       {thread_report.main_pct:6.1f} %   "
+        + verdict(thread_report.main_pct, TARGET_MAIN_PCT)
     )
     print(
         f"CPU ≤ {TARGET_CPU_PCT:.0f} % of one core: {d['cpu_mean_pct']:6.1f} %   "
@@ -383,10 +458,23 @@ def main() -> int:
                 "loop_lag_ms": lag_sum,
                 "baseline_ms": {"p50": b50, "p99": b99, "max": bmax},
                 "processes": reports,
+                "threads": thread_report.as_dict(),
                 "samples": {n: tr.samples for n, tr in tracks.items()},
             }
         )
     )
+    if args.py_spy is not None and args.py_spy.exists():
+        from pyspy_top import summarise
+
+        print(f"\n-- py-spy, main thread ({args.py_spy}) --")
+        print(summarise(args.py_spy.read_text(), thread=daemon.pid))
+    if args.cprofile is not None and args.cprofile.exists():
+        import pstats
+
+        print(f"\n-- cProfile, main thread CPU time ({args.cprofile}) --")
+        st = pstats.Stats(str(args.cprofile))
+        st.sort_stats("tottime").print_stats(30)
+        st.sort_stats("cumtime").print_stats(40)
     tmp.cleanup()
     return 0
 
