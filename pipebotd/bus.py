@@ -107,6 +107,8 @@ class Bus:
         self.drops_per_subscriber: Counter[str] = Counter()
         self._reported_drops = 0
         self.last: dict[str, Envelope] = {}
+        self._routes: dict[str, list[Subscription]] = {}
+        """The subscriptions each topic goes to; cleared whenever one comes or goes."""
 
     # -- publishing -------------------------------------------------------------
     def publish(self, topic: str, message: object, log_time_ns: int | None = None) -> None:
@@ -116,15 +118,17 @@ class Bus:
         self.last[topic] = env
         for listener in self._listeners:
             listener(env)
-        for sub in self._subs:
-            if sub.pattern == topic or sub.matches(topic):
-                q = sub.queue
-                if q.full():
-                    q.get_nowait()
-                    sub.dropped += 1
-                    self.drops_per_topic[topic] += 1
-                    self.drops_per_subscriber[sub.name] += 1
-                q.put_nowait(env)
+        subs = self._routes.get(topic)
+        if subs is None:  # matched once per topic, not per message (fnmatch is not cheap)
+            subs = self._routes[topic] = [sub for sub in self._subs if sub.matches(topic)]
+        for sub in subs:
+            q = sub.queue
+            if q.full():
+                q.get_nowait()
+                sub.dropped += 1
+                self.drops_per_topic[topic] += 1
+                self.drops_per_subscriber[sub.name] += 1
+            q.put_nowait(env)
 
     # -- subscribing ------------------------------------------------------------
     def subscribe(self, pattern: str, maxsize: int = 256, name: str | None = None) -> Subscription:
@@ -132,11 +136,13 @@ class Bus:
             raise ValueError("subscriber queues are bounded: maxsize must be > 0")
         sub = Subscription(self, pattern, name or pattern, maxsize)
         self._subs.append(sub)
+        self._routes.clear()
         return sub
 
     def _unsubscribe(self, sub: Subscription) -> None:
         if sub in self._subs:
             self._subs.remove(sub)
+            self._routes.clear()
 
     def add_listener(self, listener: Listener) -> None:
         self._listeners.append(listener)

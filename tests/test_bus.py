@@ -56,3 +56,19 @@ async def test_slow_subscriber_drops_oldest_and_is_counted() -> None:
         assert isinstance(report, BusDrops) and report.total == 90
         assert (await drops.get(timeout_s=1)).message.per_topic == {"s": 90}
         assert bus.report_drops() is None  # nothing new
+
+
+async def test_routes_follow_subscriptions_coming_and_going() -> None:
+    """Each topic's subscribers are matched once and cached: the cache must follow changes."""
+    bus = Bus()
+    bus.publish("base/state", 1)
+    late = bus.subscribe("base/*", maxsize=4)
+    bus.publish("base/state", 2)
+    other = bus.subscribe("base/state", maxsize=4)
+    bus.publish("base/state", 3)
+    late.close()
+    bus.publish("base/state", 4)
+    got_late = [e.message for e in iter(late.get_nowait, None)]
+    got_other = [e.message for e in iter(other.get_nowait, None)]
+    assert got_late == [2, 3]
+    assert got_other == [3, 4]

@@ -30,8 +30,10 @@ import asyncio
 import contextlib
 import logging
 import math
+import threading
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections import deque
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
@@ -203,6 +205,98 @@ class MavlinkRecord:
     fields_json: str
 
 
+# ---- telemetry from MAVSDK's thread to the loop ------------------------------------------------
+
+
+class _Changed:
+    """Wakes every waiter of :meth:`wait_for` when telemetry changed.
+
+    An ``asyncio.Condition`` without its lock: everything runs on one loop, and
+    notifying from a plain callback (the telemetry inbox) needs no ``async with``.
+    """
+
+    def __init__(self) -> None:
+        self._waiters: set[asyncio.Future[None]] = set()
+
+    def notify(self) -> None:
+        if not self._waiters:
+            return
+        waiters, self._waiters = self._waiters, set()
+        for f in waiters:
+            if not f.done():
+                f.set_result(None)
+
+    async def wait_for(self, predicate: Callable[[], bool]) -> None:
+        loop = asyncio.get_running_loop()
+        while not predicate():
+            f: asyncio.Future[None] = loop.create_future()
+            self._waiters.add(f)
+            try:
+                await f
+            finally:
+                self._waiters.discard(f)
+
+
+class _TelemetryInbox:
+    """Samples handed over by MAVSDK's callback thread, handled on the loop in batches.
+
+    ``mavsdk.asyncio``'s streams cost the loop, per sample, a wake-up through the
+    self-pipe, a queue, a future, a task step and an async generator. Here the
+    callback (on MAVSDK's thread, which also decodes the C struct) appends to a
+    bounded deque and schedules one drain only when none is pending: a burst of
+    samples costs one wake-up, and each sample one plain call. A full inbox drops
+    its oldest sample and counts it (``dropped``).
+    """
+
+    def __init__(
+        self, loop: asyncio.AbstractEventLoop, after: Callable[[int], None], maxlen: int = 2048
+    ) -> None:
+        self._loop = loop
+        self._after = after
+        self._maxlen = maxlen
+        self._items: deque[tuple[Callable[[Any], None], Any]] = deque()
+        self._lock = threading.Lock()
+        self._scheduled = False
+        self._closed = False
+        self.dropped = 0
+
+    def put(self, handler: Callable[[Any], None], sample: Any) -> None:
+        """From any thread."""
+        with self._lock:
+            if self._closed:
+                return
+            if len(self._items) >= self._maxlen:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append((handler, sample))
+            if self._scheduled:
+                return
+            self._scheduled = True
+        try:
+            self._loop.call_soon_threadsafe(self._drain)
+        except RuntimeError:  # the loop closed under a late callback
+            self._closed = True
+
+    def _drain(self) -> None:
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+            self._scheduled = False
+        if self._closed:
+            return
+        for handler, sample in items:
+            try:
+                handler(sample)
+            except Exception:  # one bad sample must not lose the batch
+                log.exception("autopilot telemetry handler failed")
+        self._after(len(items))
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            self._items.clear()
+
+
 # ---- the link -------------------------------------------------------------------------------
 
 
@@ -240,7 +334,7 @@ class AutopilotLink:
         self._offboard: Any = None
         self._telemetry: Any = None
         self._mocap: Any = None
-        self._changed = asyncio.Condition()
+        self._changed = _Changed()
         self._setpoint: _Setpoint | None = None
         self._setpoint_fresh = asyncio.Event()
         self._offboard_engaged = False
@@ -260,6 +354,8 @@ class AutopilotLink:
         self.setpoints_set = 0
         """Setpoints the producer gave; those not sent were coalesced into a newer one."""
         self.samples_received = 0
+        self.samples_dropped = 0
+        """Samples lost because the loop fell behind MAVSDK's thread by a whole inbox."""
 
     # ---- state ------------------------------------------------------------------------------
 
@@ -355,39 +451,62 @@ class AutopilotLink:
             await self._request_rates()
         except AutopilotError as exc:  # the rates come again with the next recovery
             self._event("rate_request_failed", str(exc), "warning")
-        async with asyncio.TaskGroup() as tg:
-            streams: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
-                ("position_velocity_ned", tel.subscribe_position_velocity_ned, self._on_position),
-                ("attitude", tel.subscribe_attitude_euler, self._on_attitude),
-                ("landed_state", tel.subscribe_landed_state, self._on_landed),
-                ("armed", tel.subscribe_armed, self._on_armed),
-                ("flight_mode", tel.subscribe_flight_mode, self._on_flight_mode),
-                ("battery", tel.subscribe_battery, self._on_battery),
-                ("health", tel.subscribe_health, self._on_health),
-                ("status_text", tel.subscribe_status_text, self._on_status_text),
-            ]
-            if self.record_mavlink:
-                direct = MavlinkDirectAsync(system)
-                streams.append(("mavlink", lambda: direct.subscribe_message(""), self._on_mavlink))
-            for name, subscribe, handler in streams:
-                tg.create_task(self._stream(subscribe, handler), name=f"autopilot-{name}")
-            tg.create_task(self._connection_monitor(system), name="autopilot-link")
-            tg.create_task(self._setpoint_streamer(), name="autopilot-setpoints")
-
-    async def _stream(
-        self, subscribe: Callable[[], AsyncIterator[Any]], handler: Callable[[Any], None]
-    ) -> None:
-        gen = subscribe()
+        # One callback per telemetry stream on the synchronous plugin (the asyncio wrapper's
+        # own, so each stream is still subscribed exactly once), fed to the loop in batches
+        # by the inbox. The mavlink stream's record is built on MAVSDK's thread.
+        inbox = _TelemetryInbox(asyncio.get_running_loop(), self._after_samples)
+        sync_tel = tel._plugin
+        streams: list[tuple[str, Callable[[Any], None]]] = [
+            ("position_velocity_ned", self._on_position),
+            ("attitude_euler", self._on_attitude),
+            ("landed_state", self._on_landed),
+            ("armed", self._on_armed),
+            ("flight_mode", self._on_flight_mode),
+            ("battery", self._on_battery),
+            ("health", self._on_health),
+            ("status_text", self._on_status_text),
+        ]
+        handles: list[tuple[Callable[[Any], None], Any]] = []
         try:
-            async for sample in gen:
-                self.samples_received += 1
-                handler(sample)
-                async with self._changed:
-                    self._changed.notify_all()
+            for name, handler in streams:
+                handles.append(self._subscribe(sync_tel, name, handler, inbox))
+            # Held for the whole service: a collected plugin destroys its C side.
+            direct = MavlinkDirectAsync(system) if self.record_mavlink else None
+            if direct is not None:
+                handles.append(self._subscribe_mavlink(direct._plugin, inbox))
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._connection_monitor(system), name="autopilot-link")
+                tg.create_task(self._setpoint_streamer(), name="autopilot-setpoints")
         finally:
-            aclose = getattr(gen, "aclose", None)
-            if aclose is not None:
-                await aclose()
+            inbox.close()
+            self.samples_dropped += inbox.dropped
+            for unsubscribe, handle in handles:
+                with contextlib.suppress(Exception):
+                    unsubscribe(handle)
+
+    def _subscribe(
+        self, plugin: Any, name: str, handler: Callable[[Any], None], inbox: _TelemetryInbox
+    ) -> tuple[Callable[[Any], None], Any]:
+        def callback(sample: Any, _user_data: Any) -> None:  # on MAVSDK's thread
+            inbox.put(handler, sample)
+
+        handle = getattr(plugin, f"subscribe_{name}")(callback)
+        return getattr(plugin, f"unsubscribe_{name}"), handle
+
+    def _subscribe_mavlink(
+        self, direct: Any, inbox: _TelemetryInbox
+    ) -> tuple[Callable[[Any], None], Any]:
+        def callback(m: Any, _user_data: Any) -> None:  # on MAVSDK's thread
+            record = MavlinkRecord(
+                time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json
+            )
+            inbox.put(self._on_mavlink_record, record)
+
+        return direct.unsubscribe_message, direct.subscribe_message("", callback)
+
+    def _after_samples(self, n: int) -> None:
+        self.samples_received += n
+        self._changed.notify()
 
     # ---- stream handlers --------------------------------------------------------------------
 
@@ -438,13 +557,8 @@ class AutopilotLink:
         msg = StatusText(time.monotonic_ns(), s.type.name, s.text)
         self.publish(f"{DEVICE}/status_text", msg)
 
-    def _on_mavlink(self, m: Any) -> None:
-        self.publish(
-            f"{DEVICE}/mavlink",
-            MavlinkRecord(
-                time.monotonic_ns(), m.message_name, m.system_id, m.component_id, m.fields_json
-            ),
-        )
+    def _on_mavlink_record(self, record: MavlinkRecord) -> None:
+        self.publish(f"{DEVICE}/mavlink", record)
 
     async def _request_rates(self) -> None:
         # Action sets EXTENDED_SYS_STATE to 1 Hz when created: ask again afterwards.
@@ -467,8 +581,7 @@ class AutopilotLink:
                         await self._request_rates()
                     except AutopilotError as exc:
                         self._event("rate_request_failed", str(exc), "warning")
-                async with self._changed:
-                    self._changed.notify_all()
+                self._changed.notify()
         finally:
             await gen.aclose()
 
@@ -551,7 +664,7 @@ class AutopilotLink:
 
     async def _wait_for(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
         try:
-            async with asyncio.timeout(timeout_s), self._changed:
+            async with asyncio.timeout(timeout_s):
                 await self._changed.wait_for(predicate)
         except TimeoutError:
             raise CommandTimeout(

@@ -11,8 +11,9 @@ No client can lock the safety requests out (``abort``, ``pause``, ``return-home`
 
 - Each connection is rate-limited (a token bucket, ``rate_hz`` with a burst of
   ``burst``): a request over the limit gets an error reply without reaching the
-  handler, except a safety request, which is always dispatched. A client that
-  keeps flooding (``flood_limit`` refusals in a row) is hung up on.
+  handler, except a safety request, which is always dispatched. Refusals have a
+  bucket of their own (``flood_limit``, refilled at ``rate_hz``): a client that
+  keeps sending faster than that is flooding, and is hung up on.
 - The server yields to the event loop after every request, so a client
   pipelining thousands of lines cannot stall the loop (the 50 Hz control loops,
   the failsafe monitor) for longer than one request.
@@ -123,22 +124,27 @@ class _Client:
     """When the last request arrived (or the connection, before any)."""
     busy: bool = False
     """A request is being answered (not idle)."""
-    refused_in_a_row: int = 0
     t_tokens: float = field(default_factory=time.monotonic)
+    refusals: float = 0.0
+    """Refusal allowance left (a second bucket, refilled at the request rate)."""
 
     def slow(self) -> bool:
         """Replies waiting in the transport: the client does not read them."""
         transport = self.writer.transport
         return transport is not None and transport.get_write_buffer_size() > 0
 
-    def take_token(self, rate_hz: float, burst: float) -> bool:
+    def take_token(self, rate_hz: float, burst: float, flood_limit: float) -> bool | None:
+        """True: serve; False: refuse (over the rate); None: hang up (flooding)."""
         now = time.monotonic()
-        self.tokens = min(burst, self.tokens + (now - self.t_tokens) * rate_hz)
+        dt = now - self.t_tokens
         self.t_tokens = now
+        self.tokens = min(burst, self.tokens + dt * rate_hz)
+        self.refusals = min(flood_limit, self.refusals + dt * rate_hz)
         if self.tokens >= 1.0:
             self.tokens -= 1.0
             return True
-        return False
+        self.refusals -= 1.0
+        return False if self.refusals >= 0.0 else None
 
     def drop(self) -> None:
         """Hang up now; the connection's task ends by itself (its read sees EOF)."""
@@ -182,6 +188,7 @@ class OperatorServer:
         self.evict_idle_s = evict_idle_s
         self.reserved = reserved
         self.reserved_timeout_s = reserved_timeout_s
+        self._limits = (rate_hz, float(burst), float(flood_limit))
         self._server: asyncio.Server | None = None
         self._connections: set[asyncio.Task[None]] = set()
         self._clients: dict[asyncio.Task[None], _Client] = {}
@@ -298,7 +305,7 @@ class OperatorServer:
         if len(self._clients) >= self.max_connections and not self._evict_one():
             await self._serve_reserved(reader, writer, conn, uid)
             return
-        client = _Client(conn, writer, tokens=float(self.burst))
+        client = _Client(conn, writer, tokens=float(self.burst), refusals=float(self.flood_limit))
         self._connections.add(task)
         self._clients[task] = client
         try:
@@ -351,18 +358,15 @@ class OperatorServer:
             "operator/request",
             OperatorRequestRecord(connection=conn, peer_uid=uid, line=text),
         )
-        if client is not None and not client.take_token(self.rate_hz, self.burst):
+        verdict = True if client is None else client.take_token(*self._limits)
+        if not verdict:
             name, reply = self._rate_limited(line)
             if name not in SAFETY_REQUESTS:
-                client.refused_in_a_row += 1
-                await self._reply(writer, conn, name, reply)
-                if client.refused_in_a_row >= self.flood_limit:
+                if verdict is None:  # refused flood_limit times more than the rate refills
                     self.evicted += 1
                     log.warning("operator client flooding: dropped", connection=conn)
                     return False
-                return True
-        if client is not None:
-            client.refused_in_a_row = 0
+                return await self._reply(writer, conn, name, reply)
         name, reply = await self._answer(line)
         return await self._reply(writer, conn, name, reply)
 
