@@ -149,15 +149,14 @@ _PLAN_COLOURS = {
 }
 
 
-def mission_scene(
-    t_ns: int,
-    plan: Plan,
-    track_e: Sequence[Sequence[float]],
-    defects_e: Sequence[Sequence[float]] = (),
-) -> SceneUpdate:
-    """``mission/scene``: the planned path (blue flying, orange rolling), the robot's track
-    (green) and the defects marked so far (red spheres), all in {E}."""
-    ts = Time.from_ns(t_ns)
+_plan_lines_cache: dict[int, tuple[Plan, list[LinePrimitive]]] = {}
+
+
+def _plan_lines(plan: Plan) -> list[LinePrimitive]:
+    """The planned path's lines, built (and validated) once per plan, not once per scene."""
+    hit = _plan_lines_cache.get(id(plan))
+    if hit is not None and hit[0] is plan:
+        return hit[1]
     lines = [
         LinePrimitive(
             points=[Point3(x=p[0], y=p[1], z=p[2]) for p in seg.waypoints_e],
@@ -167,11 +166,58 @@ def mission_scene(
         for seg in plan.segments
         if seg.kind.value in _PLAN_COLOURS and len(seg.waypoints_e) >= 2
     ]
-    entities = [SceneEntity(timestamp=ts, frame_id=FRAME_E, id="plan", lines=lines)]
+    if len(_plan_lines_cache) >= 4:  # a run has one plan (a replan or a test: a few)
+        _plan_lines_cache.clear()
+    _plan_lines_cache[id(plan)] = (plan, lines)
+    return lines
+
+
+_TRACK_COLOUR = Color(r=0.1, g=0.85, b=0.3, a=1.0)
+_track_cache: tuple[Sequence[Sequence[float]] | None, list[Point3], list[tuple[float, ...]]] = (
+    None,
+    [],
+    [],
+)
+
+
+def _track_points(track_e: Sequence[Sequence[float]]) -> list[Point3]:
+    """The track's points; those of an append-only track built once, the new ones added."""
+    global _track_cache
+    src, built, seen = _track_cache
+    n = len(built)
+    if (
+        src is not track_e
+        or n > len(track_e)
+        or any(tuple(track_e[i]) != seen[i] for i in (0, n - 1) if n)
+    ):
+        built, seen, n = [], [], 0
+    for p in track_e[n:]:
+        built.append(Point3(x=p[0], y=p[1], z=p[2]))
+        seen.append(tuple(p))
+    _track_cache = (track_e, built, seen)
+    return built
+
+
+def mission_scene(
+    t_ns: int,
+    plan: Plan,
+    track_e: Sequence[Sequence[float]],
+    defects_e: Sequence[Sequence[float]] = (),
+) -> SceneUpdate:
+    """``mission/scene``: the planned path (blue flying, orange rolling), the robot's track
+    (green) and the defects marked so far (red spheres), all in {E}.
+
+    Rebuilt every couple of seconds with a growing track: the plan's lines are built once
+    per plan and the track's points once per point (the runner's track only grows), so a
+    scene no longer costs the loop a millisecond and more (measured 1.1 ms here with a
+    65-point track, about ten times that on the Pi).
+    """
+    ts = Time.from_ns(t_ns)
+    entities = [SceneEntity(timestamp=ts, frame_id=FRAME_E, id="plan", lines=_plan_lines(plan))]
     if len(track_e) >= 2:
         track = LinePrimitive(
-            points=[Point3(x=p[0], y=p[1], z=p[2]) for p in track_e],
-            color=Color(r=0.1, g=0.85, b=0.3, a=1.0),
+            points=_track_points(track_e),
+            color=_TRACK_COLOUR,
             thickness=0.02,
         )
         entities.append(SceneEntity(timestamp=ts, frame_id=FRAME_E, id="track", lines=[track]))

@@ -14,6 +14,7 @@ import contextlib
 import fcntl
 import os
 from collections.abc import Callable
+from typing import Any
 
 import serial
 import serial_asyncio
@@ -87,6 +88,8 @@ class SerialLink:
         self._transport = transport
         self._protocol = protocol
         self._fd = _nonblocking_fd(transport)
+        if self._fd is not None:
+            self._read_directly(loop, transport, protocol, self._fd)
         self._connected.set()
         self._on_state(True)
 
@@ -111,6 +114,53 @@ class SerialLink:
         if sent < len(data):
             transport.write(data[sent:] if sent else data)
         self.bytes_out += len(data)
+
+    def _read_directly(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        transport: asyncio.Transport,
+        protocol: _Protocol,
+        fd: int,
+    ) -> None:
+        """Serve the port's reads with one ``os.read`` each, in serial_asyncio's place.
+
+        pyserial's ``read`` (serial_asyncio's reader) runs a ``select`` before every
+        ``read`` and a Python loop around them: at the arm's several hundred frames a
+        second that was a measurable share of the event loop's CPU. Errors end the
+        transport exactly as serial_asyncio's own reader does (``_close`` with a
+        ``SerialException``), so ``connection_lost`` and the reconnect are unchanged;
+        closing the transport removes this reader like its own.
+
+        ``loop`` is the transport's loop; ``fd`` its port's non-blocking descriptor.
+        """
+        t: Any = transport
+        lost: Any = getattr(t, "_close", None)
+
+        def fail(message: str) -> None:
+            if lost is not None:
+                lost(exc=serial.SerialException(message))
+            else:
+                transport.abort()
+
+        def read_ready() -> None:
+            try:
+                data = os.read(fd, 4096)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                fail(f"read failed: {exc}")
+                return
+            if not data:
+                fail("device reports readiness to read but returned no data")
+                return
+            self.bytes_in += len(data)
+            protocol.data_received(data)
+
+        # serial_asyncio registers ``self._read_ready`` one loop turn after it is created
+        # (and again on resume_reading): the instance attribute is what it registers.
+        t._read_ready = read_ready
+        if getattr(t, "_has_reader", False):
+            loop.add_reader(fd, read_ready)
 
     async def wait_connected(self, timeout_s: float) -> None:
         async with asyncio.timeout(timeout_s):
