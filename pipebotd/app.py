@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import gc
 import hashlib
 import json
 import os
@@ -168,6 +169,42 @@ def resolve_hil_ports(
     return config.model_copy(update=update), missing
 
 
+class GcPauses:
+    """How long the cyclic garbage collector held the process (ms, per generation).
+
+    A collection runs wherever an allocation triggers it, usually on the loop: its
+    pauses are loop lag that no callback shows.
+    """
+
+    def __init__(self) -> None:
+        self._t0 = 0.0
+        self.max_ms = [0.0, 0.0, 0.0]
+        self.count = [0, 0, 0]
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        gen = info.get("generation", 2)
+        ms = (time.perf_counter() - self._t0) * 1000.0
+        self.count[gen] += 1
+        self.max_ms[gen] = max(self.max_ms[gen], ms)
+
+    def install(self) -> None:
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def remove(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def figures(self) -> dict[str, float | int]:
+        return {
+            **{f"gen{g}_max": round(self.max_ms[g], 3) for g in range(3)},
+            **{f"gen{g}_count": self.count[g] for g in range(3)},
+        }
+
+
 MainJob = Callable[["Daemon"], Awaitable[int]]
 
 
@@ -190,6 +227,7 @@ class Daemon:
         self.absent_devices: list[str] = []
         self.lag_samples_ms: list[float] = []
         self.summary: dict[str, Any] = {}
+        self.gc_pauses = GcPauses()
 
     # -- recording ---------------------------------------------------------------
     def _metadata(self) -> tuple[dict[str, str], list[tuple[str, bytes, str]]]:
@@ -272,6 +310,7 @@ class Daemon:
     async def run(self, main_job: MainJob | None = None) -> RunResult:
         loop = asyncio.get_running_loop()
         TEE.attach(self.bus, loop)
+        self.gc_pauses.install()
         rec_path = self._start_recorder()
         exit_code = 1
         tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -296,6 +335,10 @@ class Daemon:
                 main_job = mission_job
             job = main_job
             async with asyncio.TaskGroup() as tg:
+                # Everything allocated so far (modules, config, the recorder) lives for the
+                # run: keep it out of the collector's full passes, which otherwise walk it
+                # all, on the loop, every few seconds.
+                gc.freeze()
                 lag = tg.create_task(self._loop_lag_monitor(), name="loop-lag")
                 drops = tg.create_task(self.bus.run_drop_reporter(), name="bus-drops")
                 try:
@@ -321,6 +364,8 @@ class Daemon:
             self.summary["recording"] = stats.files
             self.summary["recorder_dropped"] = stats.dropped
             self.summary["bus_drops"] = self.bus.total_drops
+            self.gc_pauses.remove()
+            self.summary["gc_pause_ms"] = self.gc_pauses.figures()
             if self.lag_samples_ms:
                 s = sorted(self.lag_samples_ms)
                 self.summary["loop_lag_ms"] = {

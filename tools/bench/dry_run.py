@@ -367,6 +367,8 @@ def main() -> int:
         f"p99 {lag_sum['p99']:6.3f}  max {lag_sum['max']:6.3f} ms"
     )
     print(dist("baseline idle loop", base_samples))
+    if "gc_pause_ms" in summary:
+        print(f"{'garbage collector pauses':<26} {summary['gc_pause_ms']}")
     b50, b99, bmax = pct(base_samples, 0.5), pct(base_samples, 0.99), max(base_samples)
     r50 = lag_sum["p50"] / b50 if b50 else float("inf")
     print(
