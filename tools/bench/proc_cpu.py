@@ -34,8 +34,21 @@ TICK = os.sysconf("SC_CLK_TCK")
 
 
 def _ticks(stat: str) -> int:
+    return sum(_split(stat))
+
+
+def _split(stat: str) -> tuple[int, int]:
+    """(utime, stime) in ticks: fields 14 and 15 of a stat line."""
     fields = stat[stat.rindex(")") + 2 :].split()
-    return int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15)
+    return int(fields[11]), int(fields[12])
+
+
+def main_thread_split(pid: int) -> tuple[int, int] | None:
+    """(utime, stime) ticks of the main thread: user (Python) against kernel (syscalls)."""
+    try:
+        return _split(Path(f"/proc/{pid}/task/{pid}/stat").read_text())
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def process_ticks(pid: int) -> int | None:
@@ -97,6 +110,8 @@ class CpuReport:
     threads: list[ThreadCpu]
     rss_peak_mb: float
     rss_mean_mb: float
+    main_user_s: float = float("nan")
+    main_system_s: float = float("nan")
 
     @property
     def main(self) -> ThreadCpu | None:
@@ -123,6 +138,7 @@ class CpuReport:
             f"process {self.pid}: {self.process_cpu_s:.2f} CPU s over {self.wall_s:.1f} s wall "
             f"= {self.process_pct:.1f} % of one core; main thread {self.main_pct:.1f} %; "
             f"RSS mean {self.rss_mean_mb:.1f} MB, peak (VmHWM) {self.rss_peak_mb:.1f} MB",
+            f"main thread: user {self.main_user_s:.2f} s, system {self.main_system_s:.2f} s",
         ]
         rows = sorted(self.by_name().items(), key=lambda kv: -kv[1])
         for name, cpu in rows[:top]:
@@ -163,6 +179,8 @@ class ThreadCpuSampler:
     _t0: float = 0.0
     _t1: float = 0.0
     _rss: list[int] = field(default_factory=list)
+    _main0: tuple[int, int] | None = None
+    _main1: tuple[int, int] | None = None
     _hwm: int = 0
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
@@ -170,6 +188,7 @@ class ThreadCpuSampler:
     def start(self) -> ThreadCpuSampler:
         self._t0 = time.monotonic()
         self._proc0 = process_ticks(self.pid)
+        self._main0 = main_thread_split(self.pid)
         for tid, (_name, ticks) in thread_ticks(self.pid).items():
             self._first[tid] = ticks
         self._sample()
@@ -183,6 +202,7 @@ class ThreadCpuSampler:
         if p is None:
             return False
         self._proc1, self._t1 = p, time.monotonic()
+        self._main1 = main_thread_split(self.pid) or self._main1
         for tid, entry in now.items():
             self._first.setdefault(tid, 0)
             self._last[tid] = entry
@@ -212,6 +232,7 @@ class ThreadCpuSampler:
             for tid, (name, ticks) in self._last.items()
         ]
         rss = self._rss or [0]
+        m0, m1 = self._main0 or (0, 0), self._main1 or (0, 0)
         return CpuReport(
             pid=self.pid,
             wall_s=wall,
@@ -219,6 +240,8 @@ class ThreadCpuSampler:
             threads=threads,
             rss_peak_mb=self._hwm / 1024,
             rss_mean_mb=sum(rss) / len(rss) / 1024,
+            main_user_s=(m1[0] - m0[0]) / TICK,
+            main_system_s=(m1[1] - m0[1]) / TICK,
         )
 
     def __enter__(self) -> ThreadCpuSampler:
