@@ -417,8 +417,10 @@ def event_loop_factory() -> Callable[[], asyncio.AbstractEventLoop] | None:
 
     The daemon's loop carries a few thousand callbacks, timers and wake-ups a second
     (serial frames, MAVSDK samples, the 50 Hz control loops); uvloop runs that
-    machinery in C (libuv) and measured about half the main thread's CPU of the
-    pure-Python selector loop on the paper dry-run (tools/bench/dry_run.py).
+    machinery in C (libuv). On the paper dry-run (tools/bench/dry_run.py) the main
+    thread took 16.7 % of a core with asyncio's own loop against 13.3–16.6 % with
+    uvloop (same code), and MAVSDK's threads less too (call_soon_threadsafe is cheaper).
+    Its clock has millisecond resolution: loop-lag figures are in whole milliseconds.
     """
     try:
         import uvloop
