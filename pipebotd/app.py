@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import gc
 import hashlib
 import json
 import os
@@ -36,6 +37,7 @@ from pipebotd.scene import site_frames, site_scene
 
 log = get_logger("pipebotd.app")
 
+LOOP_SWITCH_INTERVAL_S = 0.0005
 SERIAL_SECTIONS = ("herkulex", "microservo", "rolling_base", "total_station")
 
 
@@ -177,6 +179,42 @@ def resolve_hil_ports(
     return config.model_copy(update=update), missing
 
 
+class GcPauses:
+    """How long the cyclic garbage collector held the process (ms, per generation).
+
+    A collection runs wherever an allocation triggers it, usually on the loop: its
+    pauses are loop lag that no callback shows.
+    """
+
+    def __init__(self) -> None:
+        self._t0 = 0.0
+        self.max_ms = [0.0, 0.0, 0.0]
+        self.count = [0, 0, 0]
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        gen = info.get("generation", 2)
+        ms = (time.perf_counter() - self._t0) * 1000.0
+        self.count[gen] += 1
+        self.max_ms[gen] = max(self.max_ms[gen], ms)
+
+    def install(self) -> None:
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
+
+    def remove(self) -> None:
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
+
+    def figures(self) -> dict[str, float | int]:
+        return {
+            **{f"gen{g}_max": round(self.max_ms[g], 3) for g in range(3)},
+            **{f"gen{g}_count": self.count[g] for g in range(3)},
+        }
+
+
 MainJob = Callable[["Daemon"], Awaitable[int]]
 
 
@@ -201,6 +239,7 @@ class Daemon:
         self.summary: dict[str, Any] = {}
         self.recording_alarm: str | None = None
         """Why the recording stopped before the run did (None: it is complete)."""
+        self.gc_pauses = GcPauses()
 
     # -- recording ---------------------------------------------------------------
     def _metadata(self) -> tuple[dict[str, str], list[tuple[str, bytes, str]]]:
@@ -286,6 +325,7 @@ class Daemon:
     async def run(self, main_job: MainJob | None = None) -> RunResult:
         loop = asyncio.get_running_loop()
         TEE.attach(self.bus, loop)
+        self.gc_pauses.install()
         try:
             rec_path = self._start_recorder()
         except RecorderError:
@@ -314,6 +354,10 @@ class Daemon:
                 main_job = mission_job
             job = main_job
             async with asyncio.TaskGroup() as tg:
+                # Everything allocated so far (modules, config, the recorder) lives for the
+                # run: keep it out of the collector's full passes, which otherwise walk it
+                # all, on the loop, every few seconds.
+                gc.freeze()
                 lag = tg.create_task(self._loop_lag_monitor(), name="loop-lag")
                 drops = tg.create_task(self.bus.run_drop_reporter(), name="bus-drops")
                 try:
@@ -345,6 +389,8 @@ class Daemon:
                 if exit_code == 0:
                     exit_code = EXIT_RECORDING_INCOMPLETE
             self.summary["bus_drops"] = self.bus.total_drops
+            self.gc_pauses.remove()
+            self.summary["gc_pause_ms"] = self.gc_pauses.figures()
             if self.lag_samples_ms:
                 s = sorted(self.lag_samples_ms)
                 self.summary["loop_lag_ms"] = {
@@ -397,4 +443,27 @@ def run_daemon(
             for sig in (signal.SIGTERM, signal.SIGINT):
                 loop.remove_signal_handler(sig)
 
-    return asyncio.run(main())
+    # A thread computing in Python (the recorder serialising a batch, a trajectory planned
+    # with asyncio.to_thread, MAVSDK's callback thread) holds the GIL for up to the switch
+    # interval each time the loop wants it back: 5 ms by default, which alone exceeded the
+    # loop's 1 ms budget per callback. 0.5 ms costs nothing measurable when uncontended.
+    sys.setswitchinterval(LOOP_SWITCH_INTERVAL_S)
+    with asyncio.Runner(loop_factory=event_loop_factory()) as runner:
+        return runner.run(main())
+
+
+def event_loop_factory() -> Callable[[], asyncio.AbstractEventLoop] | None:
+    """uvloop's event loop where it is installed (asyncio's default otherwise).
+
+    The daemon's loop carries a few thousand callbacks, timers and wake-ups a second
+    (serial frames, MAVSDK samples, the 50 Hz control loops); uvloop runs that
+    machinery in C (libuv). On the paper dry-run (tools/bench/dry_run.py) the main
+    thread took 16.7 % of a core with asyncio's own loop against 13.3–16.6 % with
+    uvloop (same code), and MAVSDK's threads less too (call_soon_threadsafe is cheaper).
+    Its clock has millisecond resolution: loop-lag figures are in whole milliseconds.
+    """
+    try:
+        import uvloop
+    except ImportError:
+        return None
+    return uvloop.new_event_loop
