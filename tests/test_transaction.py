@@ -563,4 +563,4 @@ def test_outer_arm_deadlines_are_never_shorter_than_the_inner_budgets() -> None:
     io = ArmIo(HerkulexBus("/dev/null"), MicroServoBus("/dev/null"))
     assert math.isclose(io.herkulex.worst_case_s(), 0.45)
     assert math.isclose(io.micro.worst_case_s(), 0.35)
-    assert math.isclose(io.read_deadline_s, (4 + 1) * 0.45)
+    assert math.isclose(io.read_deadline_s, (3 + 1) * 0.45)  # three position reads + 1

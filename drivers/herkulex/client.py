@@ -174,6 +174,9 @@ class HerkulexBus(TransactionClient):
         self.models: dict[int, ServoModel] = dict(models or {})
         self.default_ack_policy = AckPolicy(ack_policy)
         self.ack_policy: dict[int, AckPolicy] = {}
+        self.last_status: dict[int, ServoStatus] = {}
+        """Each servo's status error and detail from its latest ACK (every ACK carries them:
+        a position read is also a status read)."""
         self.link = ChainLink(
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
@@ -321,17 +324,16 @@ class HerkulexBus(TransactionClient):
         except HerkulexCodecError as exc:
             raise HerkulexReplyError(f"{self.device}: malformed reply: {exc}") from exc
         assert isinstance(msg, ReadAck | Ack)
-        self.publish(
-            f"{self.device}/status",
-            ServoStatus(
-                self.device,
-                msg.pid,
-                self._names.get(msg.pid),
-                msg.status_error,
-                msg.status_detail,
-                time.monotonic_ns(),
-            ),
+        status = ServoStatus(
+            self.device,
+            msg.pid,
+            self._names.get(msg.pid),
+            msg.status_error,
+            msg.status_detail,
+            time.monotonic_ns(),
         )
+        self.last_status[msg.pid] = status
+        self.publish(f"{self.device}/status", status)
         return msg
 
     def _note_policy_write(self, pid: int, w: RegisterWrite) -> None:

@@ -73,8 +73,9 @@ class ArmIo:
     ``io_timeout_s`` is only a floor.
     """
 
-    HERKULEX_PER_READ = len(HERKULEX_JOINTS) + 1
-    """A read queues three position reads and one STAT on the HerkuleX chain."""
+    HERKULEX_PER_READ = len(HERKULEX_JOINTS)
+    """A read queues three position reads on the HerkuleX chain (their ACKs carry each
+    servo's status error and detail: no STAT is needed beside them)."""
     MICRO_PER_READ = len(MICRO_JOINTS)
 
     def __init__(
@@ -83,7 +84,6 @@ class ArmIo:
         self.herkulex = herkulex
         self.micro = micro
         self.io_timeout_s = io_timeout_s
-        self._status_next = 0
 
     def deadline_s(self, chain: str, requests: int) -> float:
         """The outer deadline for ``requests`` queued on ``chain`` (never below the floor)."""
@@ -150,15 +150,14 @@ class ArmIo:
 
     async def read(self) -> ArmReading:
         """All six joints (both chains in parallel), with one HerkuleX status per call."""
-        n_hx, n_ms = self.HERKULEX_PER_READ, self.MICRO_PER_READ  # the STAT queues with reads
+        n_hx, n_ms = self.HERKULEX_PER_READ, self.MICRO_PER_READ
         results = await asyncio.gather(
             self._timed(self.herkulex.read_joint_positions(HERKULEX_JOINTS), "herkulex", n_hx),
             self._timed(self.micro.read_joint_states(MICRO_JOINTS), "microservo", n_ms),
-            self._timed(self._next_status(), "herkulex", n_hx),
             return_exceptions=True,
         )
         self._first_error(results)
-        hx, ms, status = results
+        hx, ms = results
         assert isinstance(hx, dict) and isinstance(ms, dict)
         values: dict[str, float] = dict(hx)
         overloads: dict[str, bool] = {}
@@ -168,20 +167,15 @@ class ArmIo:
             overloads[name] = st.overloaded
             if st.overloaded:
                 faults[name] = f"micro-servo status 0x{st.status:04x}"
-        if isinstance(status, tuple):
-            name, overloaded, text = status
-            overloads[name] = overloaded
-            if text:
-                faults[name] = text
+        for name in HERKULEX_JOINTS:
+            # the status the position read's own ACK carried (latched errors: overload, …)
+            hs = self.herkulex.last_status.get(self.herkulex.joint_id(name))
+            if hs is None:
+                continue
+            overloads[name] = hs.overloaded
+            if hs.status_error:
+                faults[name] = f"HerkuleX status error 0x{hs.status_error:02x}"
         return ArmReading(ArmJoints.from_mapping(values), overloads, faults)
-
-    async def _next_status(self) -> tuple[str, bool, str] | None:
-        """Round-robin STAT of one HerkuleX servo (latched errors: overload, driver fault…)."""
-        name = HERKULEX_JOINTS[self._status_next % len(HERKULEX_JOINTS)]
-        self._status_next += 1
-        st = await self.herkulex.read_status(self.herkulex.joint_id(name))
-        text = "" if not st.status_error else f"HerkuleX status error 0x{st.status_error:02x}"
-        return name, st.overloaded, text
 
     async def send(self, goals: ArmJoints, playtime_s: float) -> None:
         g = goals.as_dict()
