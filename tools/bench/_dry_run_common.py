@@ -1,8 +1,9 @@
 """Pieces shared by the dry-run benches (``dry_run.py``, ``pi_budget.py``).
 
 Not a bench itself (``make bench`` skips ``_*.py``): /proc sampling of the daemon
-and its ``pipebot-hil`` child, the idle-loop baseline, and the lag figures read
-back from a run's summary and recording.
+and its ``pipebot-hil`` child (whole processes and trees, for the 5 s peaks; the
+/proc readers and the per-thread sampler are ``proc_cpu.py``'s), the idle-loop
+baseline, and the lag figures read back from a run's summary and recording.
 """
 
 from __future__ import annotations
@@ -20,9 +21,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from proc_cpu import TICK, process_ticks, rss_kb
+
 ROOT = Path(__file__).resolve().parents[2]
 
-TICK = os.sysconf("SC_CLK_TCK")
 SAMPLE_S = 0.5
 WINDOW_S = 5.0
 
@@ -67,11 +71,15 @@ def stop_baseline(proc: subprocess.Popen[bytes], out: Path) -> list[float]:
     return samples
 
 
-def dry_run_command(work: Path, summary_path: Path) -> list[str]:
+def dry_run_command(work: Path, summary_path: Path, cprofile: Path | None = None) -> list[str]:
+    """``pipebotd --dry-run``; with ``cprofile``, through ``cprofile_daemon.py`` (the main
+    thread under cProfile, in thread CPU time, written to that file)."""
+    runner = ["-m", "pipebotd.cli"]
+    if cprofile is not None:
+        runner = [str(ROOT / "tools/bench/cprofile_daemon.py"), str(cprofile), "--"]
     return [
         sys.executable,
-        "-m",
-        "pipebotd.cli",
+        *runner,
         "--dry-run",
         "--record-dir",
         str(work),
@@ -81,52 +89,6 @@ def dry_run_command(work: Path, summary_path: Path) -> list[str]:
 
 
 # ---- /proc sampling ----------------------------------------------------------------------------
-
-
-def _stat_ticks(path: str) -> tuple[str, int] | None:
-    """(comm, utime+stime ticks) of a /proc stat file."""
-    try:
-        stat = Path(path).read_text()
-    except OSError:
-        return None
-    comm = stat[stat.index("(") + 1 : stat.rindex(")")]
-    fields = stat[stat.rindex(")") + 2 :].split()
-    return comm, int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15)
-
-
-def cpu_ticks(pid: int) -> int | None:
-    """All threads of the process, the exited ones included."""
-    s = _stat_ticks(f"/proc/{pid}/stat")
-    return None if s is None else s[1]
-
-
-def thread_ticks(pid: int) -> dict[int, tuple[str, int]]:
-    """Per live thread: tid → (name, utime+stime ticks). The main thread's tid is the pid."""
-    out: dict[int, tuple[str, int]] = {}
-    try:
-        tids = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return out
-    for tid in tids:
-        s = _stat_ticks(f"/proc/{pid}/task/{tid}/stat")
-        if s is not None:
-            out[int(tid)] = s
-    return out
-
-
-def mem_kb(pid: int) -> tuple[int, int] | None:
-    try:
-        text = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return None
-    vals = {}
-    for line in text.splitlines():
-        key, _, rest = line.partition(":")
-        if key in ("VmRSS", "VmHWM"):
-            vals[key] = int(rest.split()[0])
-    if "VmRSS" not in vals:
-        return None
-    return vals["VmRSS"], vals.get("VmHWM", vals["VmRSS"])
 
 
 def children(pid: int) -> list[int]:
@@ -162,15 +124,13 @@ class Track:
     name: str
     samples: list[tuple[float, float, int, int]] = field(default_factory=list)
     """(monotonic s, cpu s, rss kB, hwm kB)"""
-    threads: list[tuple[float, dict[int, tuple[str, int]]]] = field(default_factory=list)
-    """(monotonic s, per-thread ticks) of the first pid, when asked for"""
 
-    def add(self, t: float, pids: list[int], per_thread: bool = False) -> None:
+    def add(self, t: float, pids: list[int]) -> None:
         cpu = 0
         rss = hwm = 0
         seen = False
         for p in pids:
-            c, m = cpu_ticks(p), mem_kb(p)
+            c, m = process_ticks(p), rss_kb(p)
             if c is None or m is None:
                 continue
             seen = True
@@ -179,8 +139,6 @@ class Track:
             hwm += m[1]
         if seen:
             self.samples.append((t, cpu / TICK, rss, hwm))
-            if per_thread and pids:
-                self.threads.append((t, thread_ticks(pids[0])))
 
     def report(self, t_from: float | None = None) -> dict[str, float]:
         s = [x for x in self.samples if t_from is None or x[0] >= t_from]
@@ -204,24 +162,6 @@ class Track:
             "rss_peak_mb": max(x[3] for x in s) / 1024,
         }
 
-    def thread_report(self, pid: int, t_from: float | None = None) -> dict[str, float]:
-        """Mean % of one core per thread name over the samples (threads of one name summed);
-        ``"main"`` is the event loop's thread (tid == pid)."""
-        s = [x for x in self.threads if t_from is None or x[0] >= t_from]
-        if len(s) < 2:
-            return {}
-        t0, t1 = s[0][0], s[-1][0]
-        first = s[0][1]
-        last: dict[int, tuple[str, int]] = {}
-        for _, threads in s:  # a thread's last sample, even if it exited before the end
-            last.update(threads)
-        out: dict[str, float] = {}
-        for tid, (comm, ticks) in last.items():
-            before = first.get(tid, (comm, 0))[1]  # a thread started later counts from 0
-            name = "main" if tid == pid else comm
-            out[name] = out.get(name, 0.0) + 100.0 * (ticks - before) / TICK / (t1 - t0)
-        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
-
 
 def sample(
     daemon: subprocess.Popen[bytes],
@@ -230,9 +170,10 @@ def sample(
     on_hil: Callable[[list[int]], None] | None = None,
     period_s: float = SAMPLE_S,
 ) -> None:
-    """Sample the daemon (per thread too), its HIL child's tree and any other child until
+    """Sample the daemon, its HIL child's tree and any other child until
     ``stop``; ``on_hil`` sees the HIL's process tree at every sample (and, until the HIL
-    shows up, is polled every 10 ms so it can act on the HIL as soon as it starts)."""
+    shows up, is polled every 10 ms so it can act on the HIL as soon as it starts).
+    The daemon's threads are :class:`proc_cpu.ThreadCpuSampler`'s job."""
     hil: list[int] = []
     other: list[int] = []
     while not stop.is_set():
@@ -243,7 +184,7 @@ def sample(
                     hil = [c]
                 elif c not in other:
                     other.append(c)
-        tracks["daemon"].add(t, [daemon.pid], per_thread=True)
+        tracks["daemon"].add(t, [daemon.pid])
         if hil:
             # Emulator helpers the HIL starts belong to the HIL.
             hil = descendants(hil[0])

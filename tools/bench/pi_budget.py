@@ -64,6 +64,7 @@ from _dry_run_common import (
     stop_baseline,
     verdict,
 )
+from proc_cpu import ThreadCpuSampler
 
 PERIOD_US = 10_000
 TARGET_MAIN_PCT = 5.0
@@ -226,6 +227,7 @@ def one_run(
                 target=sample, args=(daemon, tracks, stop, on_hil), daemon=True
             )
             sampler.start()
+            threads = ThreadCpuSampler(daemon.pid).start()
             base_sampler = threading.Thread(
                 target=_sample_one, args=(baseline.pid, tracks["baseline"], stop), daemon=True
             )
@@ -248,6 +250,7 @@ def one_run(
             stop.set()
             sampler.join()
             base_sampler.join()
+            thread_report = threads.stop()
     finally:
         stop.set()
         base_samples = stop_baseline(baseline, baseline_out)
@@ -266,11 +269,12 @@ def one_run(
         "hil": tracks["hil"].report().get("cpu_mean_pct", float("nan")),
         "baseline": tracks["baseline"].report().get("cpu_mean_pct", float("nan")),
     }
-    run.threads = tracks["daemon"].thread_report(daemon.pid)
-    run.cpu["main"] = run.threads.get("main", float("nan"))
+    run.threads = thread_report.pct_by_name()
+    run.cpu["main"] = thread_report.main_pct
     # CPU seconds too: on a loaded machine the same work spreads over a longer run
     run.cpu["process_s"] = run.cpu["process"] / 100.0 * d.get("seconds", float("nan"))
-    run.cpu["main_s"] = run.cpu["main"] / 100.0 * d.get("seconds", float("nan"))
+    main = thread_report.main
+    run.cpu["main_s"] = main.cpu_s if main is not None else float("nan")
     if summary_path.exists():
         summary: dict[str, Any] = json.loads(summary_path.read_text())
         run.lag_ms = summary.get("loop_lag_ms", {})

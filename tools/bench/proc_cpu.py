@@ -133,6 +133,15 @@ class CpuReport:
             for t in self.threads
         }
 
+    def pct_by_name(self) -> dict[str, float]:
+        """% of one core per thread name (threads of one name summed; the main thread is
+        ``"main"``), busiest first."""
+        out: dict[str, float] = {}
+        for t in self.threads:
+            name = "main" if t.tid == self.pid else t.name
+            out[name] = out.get(name, 0.0) + t.pct(self.wall_s)
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
     def table(self, top: int = 12) -> str:
         lines = [
             f"process {self.pid}: {self.process_cpu_s:.2f} CPU s over {self.wall_s:.1f} s wall "
