@@ -284,15 +284,17 @@ class Daemon:
 
     # -- background tasks ----------------------------------------------------------
     async def _loop_lag_monitor(self, hz: float = 50.0) -> None:
-        loop = asyncio.get_running_loop()
+        # Timed with time.monotonic(), not loop.time(): uvloop's clock counts whole
+        # milliseconds (libuv's cached uv_now), which would round every lag to 0 or 1 ms.
+        clock = time.monotonic
         period = 1.0 / hz
         window: list[float] = []
         recent: collections.deque[float] = collections.deque(maxlen=int(hz * 10))
-        next_t = loop.time() + period
-        last_report = loop.time()
+        next_t = clock() + period
+        last_report = clock()
         while True:
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
-            now = loop.time()
+            await asyncio.sleep(max(0.0, next_t - clock()))
+            now = clock()
             lag_ms = max(0.0, (now - next_t) * 1000.0)
             window.append(lag_ms)
             recent.append(lag_ms)
