@@ -226,9 +226,7 @@ def test_cli_exit_status_and_no_traceback(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("kind", ["a file", "under /proc"])
-def test_unusable_record_dir_is_one_line_and_exit_2(
-    tmp_path: Path, kind: str, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_unusable_record_dir_is_one_line_and_exit_2(tmp_path: Path, kind: str) -> None:
     if kind == "a file":
         target = tmp_path / "recordings"
         target.write_text("not a directory")
@@ -237,8 +235,23 @@ def test_unusable_record_dir_is_one_line_and_exit_2(
         target = Path("/proc/pipebotd-recordings")
         expect = "cannot create the recording directory"
     cfg = ROOT / "config" / "dry-run.toml"
-    rc = pipebotd_main(["--dry-run", "--config", str(cfg), "--record-dir", str(target)])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pipebotd.cli",
+            "--dry-run",
+            "--config",
+            str(cfg),
+            "--record-dir",
+            str(target),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    err = proc.stderr.strip()
+    assert proc.returncode == 2
     assert "Traceback" not in err and "\n" not in err
-    assert err == f"{target}: {expect}" or err.startswith(f"{target}: {expect}"), err
+    assert err.startswith(f"{target}: {expect}"), err
