@@ -23,7 +23,7 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from pipebotd import __version__
 from pipebotd.bus import Bus, Message
@@ -96,6 +96,7 @@ class HilChild:
         self.workdir = workdir
         self.ports_json = workdir / "ports.json"
         self.proc: asyncio.subprocess.Process | None = None
+        self._log: IO[bytes] | None = None
 
     async def start(self, timeout_s: float = 30.0) -> dict[str, str]:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -113,15 +114,24 @@ class HilChild:
             str(self.workdir / "dev"),
             "--mavlink-port",
             str(mav_port),
+            # The child dies with us, even if we are SIGKILLed, and takes its directory
+            # (ports, control socket, log) with it.
+            "--parent-pid",
+            str(os.getpid()),
+            "--remove-dir",
+            str(self.workdir),
         ]
-        with open(self.workdir / "hil.log", "wb") as log_file:  # noqa: ASYNC230 - a local log
-            self.proc = await asyncio.create_subprocess_exec(
-                *cmd, stdout=subprocess.DEVNULL, stderr=log_file
-            )
+        # Kept open: the child removes the file with its directory when it exits, and its
+        # last words are still readable through this descriptor.
+        self._log = open(self.workdir / "hil.log", "w+b")  # noqa: ASYNC230, SIM115 - a local log
+        self.proc = await asyncio.create_subprocess_exec(
+            *cmd, stdout=subprocess.DEVNULL, stderr=self._log
+        )
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.returncode is not None:
-                err = (self.workdir / "hil.log").read_text(errors="replace")[-2000:]
+                self._log.seek(0)
+                err = self._log.read().decode(errors="replace")[-2000:]
                 raise RuntimeError(f"pipebot-hil exited with {self.proc.returncode}: {err}")
             if self.ports_json.exists():
                 ports: dict[str, str] = json.loads(self.ports_json.read_text())
@@ -130,15 +140,19 @@ class HilChild:
         raise TimeoutError(f"pipebot-hil did not write {self.ports_json} in {timeout_s} s")
 
     async def stop(self, timeout_s: float = 5.0) -> None:
-        if self.proc is None or self.proc.returncode is not None:
-            return
-        self.proc.terminate()
         try:
-            async with asyncio.timeout(timeout_s):
+            if self.proc is None or self.proc.returncode is not None:
+                return
+            self.proc.terminate()
+            try:
+                async with asyncio.timeout(timeout_s):
+                    await self.proc.wait()
+            except TimeoutError:
+                self.proc.kill()
                 await self.proc.wait()
-        except TimeoutError:
-            self.proc.kill()
-            await self.proc.wait()
+        finally:
+            if self._log is not None:
+                self._log.close()
 
 
 def resolve_hil_ports(
@@ -283,7 +297,10 @@ class Daemon:
                 if self.options.hil_ports is not None:
                     self.hil_ports = dict(self.options.hil_ports)
                 else:
-                    tmp = tempfile.TemporaryDirectory(prefix="pipebotd-dry-run-")
+                    # The HIL removes it when it exits (it outlives us by a moment).
+                    tmp = tempfile.TemporaryDirectory(
+                        prefix="pipebotd-dry-run-", ignore_cleanup_errors=True
+                    )
                     self.hil = HilChild(Path(self.scenario_path), Path(tmp.name))
                     self.hil_ports = await self.hil.start()
                 self.config, self.absent_devices = resolve_hil_ports(self.config, self.hil_ports)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -105,3 +106,54 @@ async def test_hil_process_serves_ports_and_control(tmp_path: Path) -> None:
         async with asyncio.timeout(10):
             rc = await proc.wait()
     assert rc == 0
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with open(task / "children") as f:
+            out += [int(c) for c in f.read().split()]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie or a reaped process is not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_sigkill_of_a_dry_run_takes_the_hil_and_its_directory_along(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipebotd.cli", "--dry-run", "--record-dir", str(tmp_path)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        hil: list[int] = []
+        workdir: Path | None = None
+        while time.monotonic() < deadline and workdir is None:
+            time.sleep(0.1)
+            hil = _children(proc.pid)
+            for child in hil:
+                argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+                ports_json = Path(argv[argv.index(b"--ports-json") + 1].decode())
+                if ports_json.exists():
+                    workdir = ports_json.parent
+        assert workdir is not None and len(hil) == 1, "the dry-run did not start its HIL"
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    t0 = time.monotonic()
+    while (_alive(hil[0]) or workdir.exists()) and time.monotonic() - t0 < 10:
+        time.sleep(0.05)
+    took = time.monotonic() - t0
+    if _alive(hil[0]):
+        os.kill(hil[0], signal.SIGTERM)
+        pytest.fail("pipebot-hil outlived its SIGKILLed parent")
+    assert not workdir.exists(), f"{workdir} left behind"
+    print(f"HIL gone and {workdir.name} removed {took:.2f} s after the SIGKILL")

@@ -12,7 +12,10 @@ autopilot on UDP. A JSON map of device name → port is written to
     {"cmd": "world", "set": {"prism_blocked": true}}
     {"cmd": "block_joint", "joint": "elbow", "blocked": true}
 
-It runs until SIGTERM or SIGINT, then closes every port and exits 0.
+It runs until SIGTERM or SIGINT, then closes every port and exits 0. Started by a
+dry-run (``--parent-pid``), it also dies with its parent: the kernel sends it SIGTERM
+when the parent dies, even by SIGKILL (``PR_SET_PDEATHSIG``), and ``--remove-dir``
+names the directory it owns and removes on the way out (ports, control socket, log).
 """
 
 from __future__ import annotations
@@ -20,9 +23,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import ctypes
 import json
 import os
 import random
+import shutil
 import signal
 import sys
 import tempfile
@@ -229,6 +234,31 @@ async def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+class _Stop(Exception):
+    """SIGTERM before the event loop took the signals over: unwind, clean up, exit 0."""
+
+
+def _raise_stop(signum: int, frame: object) -> None:
+    raise _Stop(signum)
+
+
+def die_with_parent(parent_pid: int) -> bool:
+    """Ask the kernel for SIGTERM when the parent dies; False if it is already gone.
+
+    The parent's death is signalled for the thread that forked us: a dry-run forks from
+    its event loop's thread, which lives as long as the process.
+    """
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, f"prctl(PR_SET_PDEATHSIG): {os.strerror(err)}")
+    # The parent may have died between the fork and the prctl: then we are an orphan.
+    return os.getppid() == parent_pid
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="pipebot-hil", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", required=True, type=Path, help="scenario TOML (the site)")
@@ -237,15 +267,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mavlink-port", type=int, default=14540, help="UDP port MAVSDK listens on")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--speedup", type=float, default=1.0, help=argparse.SUPPRESS)
+    p.add_argument("--parent-pid", type=int, help="exit (SIGTERM) when this parent process dies")
+    p.add_argument("--remove-dir", type=Path, help="a directory this process owns: removed at exit")
     args = p.parse_args(argv)
+    signal.signal(signal.SIGTERM, _raise_stop)
     try:
+        if args.parent_pid is not None and not die_with_parent(args.parent_pid):
+            return 0
         return asyncio.run(_serve(args))
     except ConfigError as exc:
         for line in exc.problems:
             print(line, file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, asyncio.CancelledError):
+    except (KeyboardInterrupt, asyncio.CancelledError, _Stop):
         return 0
+    finally:
+        if args.remove_dir is not None:
+            shutil.rmtree(args.remove_dir, ignore_errors=True)
 
 
 if __name__ == "__main__":
