@@ -157,3 +157,42 @@ def test_sigkill_of_a_dry_run_takes_the_hil_and_its_directory_along(tmp_path: Pa
         pytest.fail("pipebot-hil outlived its SIGKILLed parent")
     assert not workdir.exists(), f"{workdir} left behind"
     print(f"HIL gone and {workdir.name} removed {took:.2f} s after the SIGKILL")
+
+
+def test_ctrl_c_in_flight_with_the_emulators_dying_too_exits_within_5_s(tmp_path: Path) -> None:
+    """Ctrl-C reaches the dry-run and its HIL at the same instant (one process group): the
+    daemon's PX4 hold meets a dead link, and the process still exits at once."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipebotd.cli", "--dry-run", "--record-dir", str(tmp_path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 90
+        seen: list[str] = []
+        for line in proc.stdout:
+            seen.append(line)
+            if ("phase 2/" in line and "waiting for" in line) or time.monotonic() > deadline:
+                break  # flying offboard to the first array
+        assert "phase 2/" in seen[-1], "".join(seen[-10:])
+        time.sleep(1.0)  # well into the offboard flight
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            rest, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the dry-run did not exit within 30 s of Ctrl-C")
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    print(f"exit {proc.returncode} {took:.2f} s after Ctrl-C")
+    assert took < 5.0, err[-3000:]
+    assert "Exception in callback" not in err, err[-3000:]
+    after_stop = rest.split("stopped", 1)[-1] if "stopped" in rest else ""
+    assert "phase_timeout" not in after_stop and "PILOT" not in after_stop, rest

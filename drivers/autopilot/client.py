@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
@@ -45,6 +46,7 @@ from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
 from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
 
+from drivers.autopilot.blocking import BlockingCalls, CallsExhausted
 from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, discard
 
@@ -55,6 +57,19 @@ T = TypeVar("T")
 
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 FAILED_RESULTS_LINK = frozenset({"TIMEOUT", "CONNECTION_ERROR", "NO_SYSTEM"})
+SETPOINT_CALL_S = 0.5
+"""A setpoint the C library has not taken in this long is given up (the watchdog's time)."""
+
+
+def _sync(plugin: Any) -> Any:
+    """The blocking plugin behind a mavsdk 4.x asyncio wrapper (``XAsync._plugin``): its
+    calls are the ones the wrapper would put on the default executor."""
+    return plugin._plugin
+
+
+def _method(plugin: Any, name: str, *args: Any) -> Callable[[], Any]:
+    """``plugin``'s blocking ``name(*args)``, bound now (the link may close before it runs)."""
+    return functools.partial(getattr(_sync(plugin), name), *args)
 
 
 # ---- errors ---------------------------------------------------------------------------------
@@ -260,6 +275,8 @@ class AutopilotLink:
         self.setpoints_set = 0
         """Setpoints the producer gave; those not sent were coalesced into a newer one."""
         self.samples_received = 0
+        self._calls = BlockingCalls(name="mavsdk-call")
+        """MAVSDK's blocking calls: never on the default executor (see ``blocking.py``)."""
 
     # ---- state ------------------------------------------------------------------------------
 
@@ -452,7 +469,7 @@ class AutopilotLink:
         if tel is not None:
             await self._call(
                 "set_rate_landed_state",
-                lambda: tel.set_rate_landed_state(self.landed_state_rate_hz),
+                _method(tel, "set_rate_landed_state", self.landed_state_rate_hz),
             )
 
     async def _connection_monitor(self, system: Any) -> None:
@@ -518,17 +535,20 @@ class AutopilotLink:
             raise PilotInControl(f"{command}: the safety pilot has control")
 
     async def _call(
-        self, command: str, make: Callable[[], Awaitable[T]], args: str = "", quiet: bool = False
+        self, command: str, blocking: Callable[[], T], args: str = "", quiet: bool = False
     ) -> T:
-        """One MAVSDK request with a timeout, its result recorded by name."""
+        """One blocking MAVSDK request on the link's own threads, with a timeout, its result
+        recorded by name (see ``drivers.autopilot.blocking``)."""
         t0 = time.monotonic()
         result = "SUCCESS"
         try:
-            async with asyncio.timeout(self.command_timeout_s):
-                return await make()
+            return await self._calls.call(blocking, self.command_timeout_s)
         except TimeoutError:
             result = "TIMEOUT"
             raise CommandTimeout(f"{command}: no answer in {self.command_timeout_s} s") from None
+        except CallsExhausted as exc:
+            result = "BLOCKED"
+            raise CommandTimeout(f"{command}: {exc}") from exc
         except MavsdkError as exc:
             res = getattr(exc, "result", None)
             result = getattr(res, "name", str(res))
@@ -572,12 +592,12 @@ class AutopilotLink:
 
     async def arm(self) -> None:
         self._require_link("arm")
-        await self._call("arm", lambda: self._action.arm())
+        await self._call("arm", _method(self._action, "arm"))
         await self._wait_for("armed", lambda: self.armed, self.command_timeout_s)
 
     async def disarm(self) -> None:
         self._require_link("disarm")
-        await self._call("disarm", lambda: self._action.disarm())
+        await self._call("disarm", _method(self._action, "disarm"))
         await self._wait_for("disarmed", lambda: not self.armed, self.command_timeout_s)
 
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
@@ -585,11 +605,11 @@ class AutopilotLink:
         self._require_link("takeoff")
         await self._call(
             "set_takeoff_altitude",
-            lambda: self._action.set_takeoff_altitude(altitude_m),
+            _method(self._action, "set_takeoff_altitude", altitude_m),
             f"{altitude_m}",
         )
         self._requested_modes.update({"TAKEOFF", "HOLD"})
-        await self._call("takeoff", lambda: self._action.takeoff(), f"{altitude_m}")
+        await self._call("takeoff", _method(self._action, "takeoff"), f"{altitude_m}")
         budget = timeout_s if timeout_s is not None else 10.0 + 2.0 * altitude_m
         await self._wait_for(
             "take-off started",
@@ -611,7 +631,7 @@ class AutopilotLink:
         self._require_link("land")
         self._offboard_engaged = False
         self._requested_modes.add("LAND")
-        await self._call("land", lambda: self._action.land())
+        await self._call("land", _method(self._action, "land"))
         down = self.position.down_m if self.position is not None else -5.0
         budget = timeout_s if timeout_s is not None else 10.0 + abs(down) / 0.5
         await self._wait_for("on ground", lambda: self.landed_state == "ON_GROUND", budget)
@@ -620,14 +640,14 @@ class AutopilotLink:
         self._require_link("hold")
         self._offboard_engaged = False
         self._requested_modes.add("HOLD")
-        await self._call("hold", lambda: self._action.hold())
+        await self._call("hold", _method(self._action, "hold"))
         await self._wait_for("hold", lambda: self.flight_mode == "HOLD", self.command_timeout_s)
 
     async def return_to_launch(self) -> None:
         self._require_link("return_to_launch")
         self._offboard_engaged = False
         self._requested_modes.add("RETURN_TO_LAUNCH")
-        await self._call("return_to_launch", lambda: self._action.return_to_launch())
+        await self._call("return_to_launch", _method(self._action, "return_to_launch"))
         await self._wait_for(
             "return to launch",
             lambda: self.flight_mode == "RETURN_TO_LAUNCH",
@@ -646,7 +666,7 @@ class AutopilotLink:
         # MAVSDK forgets a setpoint it stopped streaming: set it again right before start.
         await self._send_setpoint(self._current_setpoint())
         self._requested_modes.add("OFFBOARD")
-        await self._call("offboard_start", lambda: self._offboard.start())
+        await self._call("offboard_start", _method(self._offboard, "start"))
         await self._wait_for(
             "offboard", lambda: self.flight_mode == "OFFBOARD", self.command_timeout_s
         )
@@ -659,7 +679,7 @@ class AutopilotLink:
         self._require_link("stop_offboard")
         self._offboard_engaged = False
         self._requested_modes.add("HOLD")
-        await self._call("offboard_stop", lambda: self._offboard.stop())
+        await self._call("offboard_stop", _method(self._offboard, "stop"))
         await self._wait_for("hold", lambda: self.flight_mode == "HOLD", self.command_timeout_s)
 
     def release_pilot_control(self) -> None:
@@ -699,10 +719,13 @@ class AutopilotLink:
 
     async def _send_setpoint(self, sp: _Setpoint) -> None:
         n, e, d, yaw = sp.values
+        offboard = _sync(self._offboard)
         if sp.kind == "position_ned":
-            await self._offboard.set_position_ned(PositionNedYaw(n, e, d, math.degrees(yaw)))
+            target = PositionNedYaw(n, e, d, math.degrees(yaw))
+            await self._calls.call(lambda: offboard.set_position_ned(target), SETPOINT_CALL_S)
         else:
-            await self._offboard.set_velocity_ned(VelocityNedYaw(n, e, d, math.degrees(yaw)))
+            velocity = VelocityNedYaw(n, e, d, math.degrees(yaw))
+            await self._calls.call(lambda: offboard.set_velocity_ned(velocity), SETPOINT_CALL_S)
         self.setpoints_sent += 1
         now = time.monotonic_ns()
         self.publish(
@@ -729,8 +752,8 @@ class AutopilotLink:
                 # than that is coalesced to its latest setpoint.
                 try:
                     await self._send_setpoint(sp)
-                except MavsdkError as exc:
-                    self._event("setpoint_failed", str(exc), "warning")
+                except (MavsdkError, TimeoutError, CallsExhausted) as exc:
+                    self._event("setpoint_failed", str(exc) or type(exc).__name__, "warning")
                 last_sent = sp
 
     async def _trip_watchdog(self) -> None:
@@ -775,7 +798,7 @@ class AutopilotLink:
         mocap = self._mocap
         await self._call(
             "set_vision_position_estimate",
-            lambda: mocap.set_vision_position_estimate(estimate),
+            _method(mocap, "set_vision_position_estimate", estimate),
             f"{north_m:.3f},{east_m:.3f},{down_m:.3f}",
             quiet=True,
         )

@@ -93,6 +93,8 @@ PROBE_THRESHOLD = 0.3
 UNANSWERED_DRIVES_LIMIT = 8
 """A roll fails after this many DRIVE commands in a row unanswered (0.4 s at 20 Hz; the
 board's own timeout stops the rollers after 0.3 s without commands)."""
+SHUTDOWN_HOLD_S = 2.0
+"""Stopped while flying offboard: how long the PX4 hold may take (the link may be dead)."""
 LINK_FRESH_TELEMETRY_S = 2.0
 """After the link returns, how long to wait for armed and landed-state samples sent since
 before reporting it back with the facts as they were last known."""
@@ -229,10 +231,17 @@ class MissionRunner:
         self._tg: asyncio.TaskGroup | None = None
         self._ready = False
         """The devices are up and the arm rests: the mission may start."""
+        self._stopping = False
+        """The run is ending (finished, or a signal): no event reaches the machine any more."""
 
     # ------------------------------------------------------------------ MissionControl
 
     def submit(self, event: tm.Event) -> Sequence[tm.Action]:
+        if self._stopping:
+            # Shutting down: the machine is frozen where the stop found it; nothing it would
+            # start (a timer, a step) could run to its end any more.
+            log.debug("event after stop ignored", kind=type(event).__name__)
+            return ()
         if isinstance(event, tm.Start) and not self._ready:
             return (tm.Rejected("start", "the devices are not up yet"),)
         if isinstance(event, tm.Start) and self._mission_t0 is None:
@@ -352,6 +361,10 @@ class MissionRunner:
         self._say(f"devices ready; plan: {len(self.phases)} phases, {self.plan.energy_j:.0f} J")
 
     async def _shutdown(self) -> None:
+        self._stopping = True
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
         await self._cancel_step()
         for t in list(self._side_tasks):
             t.cancel()
@@ -366,7 +379,7 @@ class MissionRunner:
             # Stopped mid-flight (SIGTERM, a crash): leave PX4 holding, not on a stale setpoint.
             log.warning("stopping while flying offboard: PX4 hold")
             with contextlib.suppress(DriverError, TimeoutError):
-                await asyncio.wait_for(ap.hold(), 3.0)
+                await asyncio.wait_for(ap.hold(), SHUTDOWN_HOLD_S)
 
     def _result(self) -> MissionOutcome:
         fin = self._outcome
@@ -447,7 +460,8 @@ class MissionRunner:
 
     def _timeout(self, epoch: int) -> None:
         self._timer = None
-        self.submit(tm.Timeout(epoch))
+        if not self._stopping:
+            self.submit(tm.Timeout(epoch))
 
     def _start_step(self, coro: Coroutine[Any, Any, None], name: str) -> None:
         self._stop_step()
