@@ -22,6 +22,7 @@ from pipebotd.mission.task_manager import (
     Action,
     Arm,
     ArmCollision,
+    ArmOut,
     CancelTimer,
     Check,
     Command,
@@ -143,7 +144,13 @@ def test_n_points_give_the_same_pattern_longer(n_points: int) -> None:
 
 def test_entry_checks_and_safe_exits_per_kind() -> None:
     by_kind = {p.kind: p for p in PAPER}
-    assert set(by_kind[K.TAKEOFF].checks) == {Check.LINK, Check.FIX, Check.ON_GROUND, Check.ARMED}
+    assert set(by_kind[K.TAKEOFF].checks) == {
+        Check.LINK,
+        Check.FIX,
+        Check.ON_GROUND,
+        Check.ARMED,
+        Check.ARM_STOWED,
+    }
     assert set(by_kind[K.FLY].checks) == {Check.LINK, Check.FIX, Check.AIRBORNE, Check.ARMED}
     assert set(by_kind[K.ROLL].checks) == {Check.FIX, Check.ON_GROUND, Check.DISARMED}
     assert set(by_kind[K.INSPECT].checks) == {Check.ON_GROUND, Check.DISARMED}
@@ -1229,3 +1236,55 @@ def test_a_failsafe_anywhere_in_the_mission_reaches_its_safe_state(
     assert t.state.terminal, tm.describe(t.state)
     if t.state.mode is not Mode.PILOT:
         assert not t.state.facts.armed and not t.state.facts.airborne
+
+
+# ------------------------------------------------------------------ arm out
+
+
+def _fail_retract(t: Trace, out: Sequence[Action]) -> tuple[Action, ...]:
+    retract = next(a for a in out if isinstance(a, RetractArm))
+    return t.feed(CommandFailed(Command.RETRACT_ARM, retract.epoch, "herkulex chain: silent"))
+
+
+@pytest.mark.parametrize(
+    ("name", "config", "fault"),
+    [
+        ("inspect fails, continue", CONFIG, ServoFault("elbow", "no answer")),
+        ("inspect fails, return home", TaskConfig(on_arm_fault="abort"), ServoFault("elbow")),
+        ("low battery while inspecting", CONFIG, LowBattery(0.1)),
+        ("operator abort while inspecting", CONFIG, OperatorAbort()),
+    ],
+)
+def test_a_retract_that_fails_leaves_the_robot_landed_disarmed_and_says_arm_out(
+    name: str, config: TaskConfig, fault: Event
+) -> None:
+    t = run_to(4, config)  # inspect ip1, on array-1, disarmed
+    out = t.feed(fault)
+    n = len(t.actions)
+    t.run(_fail_retract(t, out))
+    assert t.state.mode is Mode.ABORTED, name
+    assert t.state.facts.arm_out and not t.state.facts.armed and not t.state.facts.airborne
+    assert t.state.reason.startswith("arm out: "), t.state.reason
+    assert finishes(t.actions)[-1].reason.startswith("arm out: ")
+    # Nothing armed or took off after the retract failed.
+    assert not any(isinstance(a, Arm) for a in t.actions[n:])
+    assert not any(isinstance(a, StartPhase) and a.phase.kind is K.TAKEOFF for a in t.actions[n:])
+    assert "arm out" in tm.describe(t.state)
+
+
+def test_a_retract_that_fails_in_the_air_goes_to_the_pilot() -> None:
+    t = run_to(1)  # flying
+    _fail_retract(t, t.feed(LowBattery(0.1)))  # the return starts with a retract
+    assert t.state.mode is Mode.PILOT and t.state.reason.startswith("arm out: ")
+
+
+def test_arm_out_refuses_start_and_blocks_arming_and_take_off() -> None:
+    t = Trace(tm.initial_state(PAPER, CONFIG))
+    t.feed(ArmOut("found between the pipes"))
+    out = t.feed(Start())
+    assert t.state.mode is Mode.IDLE
+    assert out == (Rejected("start", "arm out: bring the arm to rest first"),)
+    assert "[arm out]" in tm.describe(t.state)
+    out_facts = tm.VehicleFacts(arm_out=True)
+    assert Check.ARM_STOWED in tm.failed_checks(tm.step_checks(Command.ARM), out_facts)
+    assert Check.ARM_STOWED in tm.failed_checks(PAPER[5].checks, out_facts)

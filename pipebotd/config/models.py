@@ -282,7 +282,15 @@ class Mission(Section):
     timeout_margin: Annotated[float, Field(ge=1)] = 3.0
     """A fly or roll phase times out after max(phase_timeout_s, margin × length / speed)."""
     command_timeout_s: Positive = 15.0
-    """Arm, disarm, retract the arm, land here: each must finish within this time."""
+    """Arm, disarm, retract the arm, land here: each must finish within this time (a retract
+    within ``command_timeout_s + retract_retry_s``)."""
+    retract_retry_s: Positive = 10.0
+    """A retract keeps trying this long for the servo chains to answer (a chain silent, a
+    latched fault); the arm still out after that is "arm out": the robot stays landed and
+    disarmed."""
+    stop_retract_s: Positive = 20.0
+    """SIGTERM with the arm out: how long the retract may take before the daemon exits.
+    Below the unit's TimeoutStopSec (30 s) with room for the rest of the shutdown."""
     link_lost_timeout_s: Positive = 10.0
     """Airborne without MAVLink this long: the safety pilot (and PX4's own failsafe) owns it."""
     fix_lost_hold_s: Positive = 30.0

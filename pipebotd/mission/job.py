@@ -147,6 +147,8 @@ def print_mission_summary(s: dict[str, object]) -> None:
             else ""
         )
     )
+    if s.get("arm_out"):
+        print("  ARM OUT: the arm is away from rest; the robot stayed landed and disarmed")
     defects = s.get("defects")
     if isinstance(defects, list):
         for d in defects:

@@ -121,4 +121,6 @@ class RunSummary(Message):
     drops: int
     base_commands_unanswered: int = 0
     """Roll DRIVE commands the board did not acknowledge in time (each resent next period)."""
+    arm_out: bool = False
+    """The run ended with the arm away from rest (a retract that did not succeed)."""
     duration_s: float

@@ -45,6 +45,7 @@ from pipebotd.control.base import (
     base_pose_in_array,
 )
 from pipebotd.control.collision import CollisionDetector
+from pipebotd.control.deploy import Keyframe, retrieve_sequence
 from pipebotd.control.trajectory import TrajectoryGenerator
 from pipebotd.devices import Devices
 from pipebotd.frames import Vec, point_0_to_e, point_e_to_p, point_p_to_e
@@ -58,8 +59,8 @@ from pipebotd.mission.arm_ops import (
     inspection_motions,
     joint_trajectory,
     kinematics,
-    rest_frames,
 )
+from pipebotd.mission.arm_recovery import NoWayBack, at_rest, resume_path, way_back
 from pipebotd.mission.estimate import Estimate, estimate, fix_age_s
 from pipebotd.mission.messages import (
     BaseSample,
@@ -93,6 +94,10 @@ PROBE_THRESHOLD = 0.3
 UNANSWERED_DRIVES_LIMIT = 8
 """A roll fails after this many DRIVE commands in a row unanswered (0.4 s at 20 Hz; the
 board's own timeout stops the rollers after 0.3 s without commands)."""
+RETRACT_RETRY_PERIOD_S = 0.5
+"""A retract whose chain did not answer tries again this much later (within retract_retry_s)."""
+ARM_AT_REST_POLL_S = 1.0
+"""An arm found out at start-up is read this often until the operator has it at rest."""
 SHUTDOWN_HOLD_S = 2.0
 """Stopped while flying offboard: how long the PX4 hold may take (the link may be dead)."""
 LINK_FRESH_TELEMETRY_S = 2.0
@@ -232,6 +237,7 @@ class MissionRunner:
         self._ready = False
         """The devices are up and the arm rests: the mission may start."""
         self._stopping = False
+        self._retracting = False
         """The run is ending (finished, or a signal): no event reaches the machine any more."""
 
     # ------------------------------------------------------------------ MissionControl
@@ -251,6 +257,10 @@ class MissionRunner:
         if not isinstance(event, tm.VehicleReport):
             log.debug("mission event", kind=type(event).__name__, mode=self.state.mode.value)
         self._note_transition(before, event)
+        if self.state.facts.arm_out and not before.facts.arm_out:
+            self._say(
+                f"{tm.ARM_OUT}: the arm is not at rest; nothing arms or takes off until it is"
+            )
         for action in actions:
             self._perform(action)
         self._report_state()
@@ -353,10 +363,17 @@ class MissionRunner:
         await self.dev.base.enable()
         await self.dev.base.command(0.0, 0.0)
         reading = await self.arm.read()
-        frames = rest_frames(self.cfg.arm_control, reading.joints, self.opt.deploy_leg_s)
-        if frames is not None:
-            self._say("moving the arm to its rest pose")
-            await self._run_motion(joint_trajectory(self.kin, self.cfg.arm_control, frames), "rest")
+        if not at_rest(self.cfg.arm_control, reading.joints):
+            # Found away from rest (a daemon stopped mid-inspection): back along the deploy
+            # path, through the gap, or not at all (never a joint-space shortcut to rest).
+            self._say("the arm is away from rest: back along its deploy path")
+            try:
+                async with asyncio.timeout(self.task_config.retract_timeout_s):
+                    await self._retract(segment="rest")
+            except (ArmError, TimeoutError) as exc:
+                self.submit(tm.ArmOut(str(exc)))
+                self._say(f"{exc}: waiting for the operator (start is refused until it rests)")
+                self._side(self._wait_arm_at_rest(), "arm-at-rest")
         self.submit(tm.VehicleReport(self.dev.autopilot.armed, self._airborne()))
         self._say(f"devices ready; plan: {len(self.phases)} phases, {self.plan.energy_j:.0f} J")
 
@@ -365,9 +382,14 @@ class MissionRunner:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
+        # Stopped from outside (SIGTERM) with the arm out: it comes back first. A run that
+        # finished has retracted already, or ended "arm out" after its own tries.
+        step_was_arm = self._arm_may_be_out() and not self._finished.is_set()
         await self._cancel_step()
         for t in list(self._side_tasks):
             t.cancel()
+        if step_was_arm:
+            await self._retract_before_exit()
         if self._teleop_task is not None:
             self._teleop_task.cancel()
         if self._timer is not None:
@@ -408,6 +430,7 @@ class MissionRunner:
             faults=list(self._faults),
             drops=self.bus.total_drops,
             base_commands_unanswered=self.base_commands_unanswered,
+            arm_out=self.state.facts.arm_out,
             duration_s=round(self._elapsed(), 3),
         )
         self._publish_scene()
@@ -542,7 +565,7 @@ class MissionRunner:
 
     async def _command(self, action: tm.CommandAction) -> None:
         ap = self.dev.autopilot
-        timeout = self.task_config.command_timeout_s
+        timeout = tm.step_timeout_s(action.command, self.task_config)
         try:
             async with asyncio.timeout(timeout):
                 match action:
@@ -910,19 +933,91 @@ class MissionRunner:
             )
         )
 
-    async def _retract(self) -> None:
+    async def _retract(self, segment: str = "retrieve") -> None:
+        """Back to rest along the deploy path, trying again while a chain does not answer.
+
+        The rule: a try that fails on the chains (silent, a latched fault) is repeated every
+        RETRACT_RETRY_PERIOD_S, each from where the arm then is on its way back, until
+        ``retract_retry_s`` has passed since the first; then ArmError (arm out). A collision
+        is not retried. The command's own timeout (task manager: ``retract_timeout_s``) is
+        ``command_timeout_s + retract_retry_s``: the last try's move fits in it.
+        """
         cfg = self.cfg.arm_control
-        await self.arm.recover()
-        reading = await self.arm.read()
-        if self._deployed is not None:
-            gen = await asyncio.to_thread(self._deployed.retrieve, self.kin, cfg, reading.joints)
-            await self._run_motion(gen, "retrieve")
+        retry_s = self.cfg.mission.retract_retry_s
+        loop = asyncio.get_running_loop()
+        give_up = loop.time() + retry_s
+        frames: list[Keyframe] | None = None
+        tries = 0
+        self._retracting = True
+        try:
+            while True:
+                tries += 1
+                try:
+                    await self.arm.recover()
+                    q = (await self.arm.read()).joints
+                    if frames is None:
+                        frames = self._way_back(q)
+                        if frames is None:
+                            break  # at rest
+                    else:  # interrupted on the way: go on from the leg it had reached
+                        frames = resume_path(frames, q) or [Keyframe("start", q, 0.0), *frames[1:]]
+                    gen = await asyncio.to_thread(joint_trajectory, self.kin, cfg, frames)
+                    await self._run_motion(gen, segment)
+                    break
+                except NoWayBack as exc:  # not the chains: trying again changes nothing
+                    raise ArmError(f"{tm.ARM_OUT}: {exc}") from exc
+                except (DriverError, TimeoutError) as exc:  # ArmError is a DriverError
+                    if loop.time() >= give_up:
+                        raise ArmError(
+                            f"{tm.ARM_OUT} after {tries} tries in {retry_s:.0f} s: {exc}"
+                        ) from exc
+                    if tries == 1:
+                        self._say(f"retract: {exc}; trying again for up to {retry_s:.0f} s")
+                    log.warning("retract: trying again", error=str(exc), tries=tries)
+                    await asyncio.sleep(RETRACT_RETRY_PERIOD_S)
+            if tries > 1:
+                self._say(f"retract: the arm is at rest (after {tries} tries)")
             self._deployed = None
-            return
-        frames = rest_frames(cfg, reading.joints, self.opt.deploy_leg_s)
-        if frames is not None:
-            gen = await asyncio.to_thread(joint_trajectory, self.kin, cfg, frames)
-            await self._run_motion(gen, "retrieve")
+        finally:
+            self._retracting = False
+
+    def _way_back(self, q: ArmJoints) -> list[Keyframe] | None:
+        """This inspection's deploy backwards from the leg the arm is on (from the contour:
+        back through the gap pose), or, with none known, the deploy path ``q`` is on."""
+        if self._deployed is not None:
+            frames = self._deployed.deploy_frames
+            return resume_path(retrieve_sequence(frames), q) or retrieve_sequence(frames, start=q)
+        return way_back(self.cfg.arm_control, self.kin, q, self.opt.deploy_leg_s)
+
+    def _arm_may_be_out(self) -> bool:
+        return self._deployed is not None or self._retracting
+
+    async def _retract_before_exit(self) -> None:
+        """Stopping (SIGTERM) with the arm out: retract first, within ``stop_retract_s``."""
+        budget = self.cfg.mission.stop_retract_s
+        self._say(f"stopping: retracting the arm first (up to {budget:.0f} s)")
+        t0 = time.monotonic()
+        try:
+            async with asyncio.timeout(budget):
+                await self._retract()
+            self._say(f"stopping: the arm is at rest ({time.monotonic() - t0:.1f} s)")
+        except (DriverError, TimeoutError, ArmTripped) as exc:
+            self._say(f"stopping with the {tm.ARM_OUT}: {exc or 'retract timed out'}")
+
+    async def _wait_arm_at_rest(self) -> None:
+        """Found out at start-up with no way back: hold, read, and carry on once it rests."""
+        while True:
+            await asyncio.sleep(ARM_AT_REST_POLL_S)
+            try:
+                q = (await self.arm.read()).joints
+            except DriverError:
+                continue
+            if at_rest(self.cfg.arm_control, q):
+                self._say("the arm is at rest now")
+                self.submit(tm.ArmAtRest())
+                if self.opt.autostart and self.state.mode is tm.Mode.IDLE:
+                    self.submit(tm.Start())
+                return
 
     def _mark(self, marked: tm.MarkedDefect) -> None:
         f = marked.found

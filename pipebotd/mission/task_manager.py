@@ -35,7 +35,10 @@ fix_lost            HOLD if flying (→ PILOT after ``fix_lost_hold_s``),
 offboard_rejected   HOLD for the operator (PILOT when it happens on the way home)
 arm_collision,      stop the arm and rollers, retract; then continue (an inspect
 servo_fault         is skipped) or return home, per ``Mission.on_arm_fault``;
-                    the arm not retracting → ABORTED in place (or PILOT if flying)
+                    the arm not retracting (the runner retries for
+                    ``retract_retry_s``) is "arm out": stay landed, disarm →
+                    ABORTED in place (PILOT if flying); nothing arms or takes off
+                    with the arm out
 low_battery         RETURNING: retract, (arm, take off if landed on an array),
                     fly home, land, disarm → ABORTED
 geofence_breach     ABORTING: land here (or stay, if on an array), disarm → ABORTED
@@ -89,6 +92,8 @@ class Check(StrEnum):
     DISARMED = "disarmed"
     LINK = "link"
     FIX = "fix"
+    ARM_STOWED = "arm_stowed"
+    """The arm is not known to be out (a retract that failed, or found out at start-up)."""
 
 
 class SafeExit(StrEnum):
@@ -131,7 +136,7 @@ class Command(StrEnum):
 Step = Phase | Command
 
 _COMMAND_CHECKS: dict[Command, tuple[Check, ...]] = {
-    Command.ARM: (Check.LINK, Check.FIX, Check.ON_GROUND),
+    Command.ARM: (Check.LINK, Check.FIX, Check.ON_GROUND, Check.ARM_STOWED),
     Command.DISARM: (Check.LINK, Check.ON_GROUND),
     Command.RETRACT_ARM: (),
     Command.LAND_NOW: (Check.LINK,),
@@ -159,6 +164,8 @@ class TaskConfig:
     roll_speed_m_s: float = 0.15
     timeout_margin: float = 3.0
     command_timeout_s: float = 15.0
+    retract_timeout_s: float = 25.0
+    """The retract command's time: its retries (``Mission.retract_retry_s``) and a move."""
     link_lost_timeout_s: float = 10.0
     fix_lost_hold_s: float = 30.0
 
@@ -172,6 +179,7 @@ class TaskConfig:
             roll_speed_m_s=mission.roll_speed_m_s,
             timeout_margin=mission.timeout_margin,
             command_timeout_s=mission.command_timeout_s,
+            retract_timeout_s=mission.command_timeout_s + mission.retract_retry_s,
             link_lost_timeout_s=mission.link_lost_timeout_s,
             fix_lost_hold_s=mission.fix_lost_hold_s,
         )
@@ -194,7 +202,13 @@ def _timeout_s(kind: SegmentKind, length_m: float, config: TaskConfig) -> float:
 def _checks(kind: SegmentKind, config: TaskConfig) -> tuple[Check, ...]:
     landed = (Check.ON_GROUND, Check.DISARMED) if config.disarm_on_array else (Check.ON_GROUND,)
     return {
-        SegmentKind.TAKEOFF: (Check.LINK, Check.FIX, Check.ON_GROUND, Check.ARMED),
+        SegmentKind.TAKEOFF: (
+            Check.LINK,
+            Check.FIX,
+            Check.ON_GROUND,
+            Check.ARMED,
+            Check.ARM_STOWED,
+        ),
         SegmentKind.FLY: (Check.LINK, Check.FIX, Check.AIRBORNE, Check.ARMED),
         SegmentKind.LAND: (Check.LINK, Check.FIX, Check.AIRBORNE, Check.ARMED),
         SegmentKind.ROLL: (Check.FIX, *landed),
@@ -400,6 +414,18 @@ class ServoFault:
 
 
 @dataclass(frozen=True, slots=True)
+class ArmOut:
+    """The arm is away from rest and the runner cannot bring it back (found so at start-up)."""
+
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ArmAtRest:
+    """The arm reads at rest again (after ArmOut): the mission may start."""
+
+
+@dataclass(frozen=True, slots=True)
 class LowBattery:
     fraction: float
 
@@ -461,6 +487,8 @@ Event = (
     | OffboardRejected
     | ArmCollision
     | ServoFault
+    | ArmOut
+    | ArmAtRest
     | LowBattery
     | GeofenceBreach
     | DefectFound
@@ -637,6 +665,9 @@ class VehicleFacts:
     link_ok: bool = True
     fix_ok: bool = True
     battery_low: bool = False
+    arm_out: bool = False
+    """The arm is away from rest and would not come back (a retract failed, or bring-up
+    found it out): nothing arms or takes off until a retract succeeds."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -695,6 +726,7 @@ def failed_checks(checks: Sequence[Check], facts: VehicleFacts) -> tuple[Check, 
         Check.DISARMED: not facts.armed,
         Check.LINK: facts.link_ok,
         Check.FIX: facts.fix_ok,
+        Check.ARM_STOWED: not facts.arm_out,
     }
     return tuple(c for c in checks if not ok[c])
 
@@ -707,8 +739,10 @@ def step_waits_for(s: Step) -> str:
     return s.waits_for if isinstance(s, Phase) else _COMMAND_WAITS_FOR[s]
 
 
-def _step_timeout_s(s: Step, config: TaskConfig) -> float:
-    return s.timeout_s if isinstance(s, Phase) else config.command_timeout_s
+def step_timeout_s(s: Step, config: TaskConfig) -> float:
+    if isinstance(s, Phase):
+        return s.timeout_s
+    return config.retract_timeout_s if s is Command.RETRACT_ARM else config.command_timeout_s
 
 
 def _already_done(s: Step, facts: VehicleFacts) -> bool:
@@ -726,6 +760,9 @@ def _already_done(s: Step, facts: VehicleFacts) -> bool:
 
 
 Result = tuple[MissionState, tuple[Action, ...]]
+
+ARM_OUT = "arm out"
+"""How the console, STATUS=, ``status`` and the summary name an arm that did not come back."""
 
 # --------------------------------------------------------------------------- transitions
 
@@ -766,7 +803,7 @@ def _enter_step(state: MissionState, pre: tuple[Action, ...] = ()) -> Result:
     epoch = state.epoch + 1
     state = replace(state, epoch=epoch, hold_reason=None, resume_mode=None)
     start: Action = StartPhase(s, epoch) if isinstance(s, Phase) else _COMMAND_ACTION[s](epoch)
-    timer = SetTimer(epoch, _step_timeout_s(s, state.config), step_waits_for(s))
+    timer = SetTimer(epoch, step_timeout_s(s, state.config), step_waits_for(s))
     return state, (*pre, start, timer)
 
 
@@ -960,6 +997,13 @@ def _step_failed(state: MissionState, reason: str, pre: tuple[Action, ...] = ())
     """The current step failed or timed out: take its safe exit."""
     s = state.current
     state = _fault(state, reason)
+    if s is Command.RETRACT_ARM:
+        # Whatever the program: never fly with the arm out. Landed, stay and disarm.
+        text = f"{ARM_OUT}: {reason}"
+        state = replace(state, facts=replace(state.facts, arm_out=True))
+        if state.facts.airborne:
+            return _to_pilot(state, text, pre)
+        return _begin_abort(state, text, retract=False, pre=pre)
     if state.mode is Mode.ABORTING:
         return _to_pilot(state, f"abort could not complete: {reason}", pre)
     if state.mode is Mode.RETURNING:
@@ -979,10 +1023,6 @@ def _step_failed(state: MissionState, reason: str, pre: tuple[Action, ...] = ())
         return _begin_abort(state, reason, pre=pre)
     if s is Command.DISARM:
         return _suspend(state, Mode.ROLLERS_STOPPED, HoldReason.PHASE_FAILED, pre)
-    if s is Command.RETRACT_ARM:
-        if state.facts.airborne:
-            return _to_pilot(state, f"arm does not retract: {reason}", pre)
-        return _begin_abort(state, f"arm does not retract: {reason}", retract=False, pre=pre)
     return _to_pilot(state, reason, pre)  # LAND_NOW is not in the mission program
 
 
@@ -1038,6 +1078,12 @@ def _update_facts(state: MissionState, event: Event) -> MissionState:
             f = replace(f, fix_ok=True)
         case LowBattery():
             f = replace(f, battery_low=True)
+        case ArmOut():
+            f = replace(f, arm_out=True)
+        case ArmAtRest():
+            f = replace(f, arm_out=False)
+        case CommandDone(command=Command.RETRACT_ARM) if _step_matches(state, event):
+            f = replace(f, arm_out=False)
         case CommandDone(command=Command.ARM):
             f = replace(f, armed=True)
         case CommandDone(command=Command.DISARM):
@@ -1062,6 +1108,8 @@ def _update_facts(state: MissionState, event: Event) -> MissionState:
 def _on_start(state: MissionState, event: Event) -> Result:
     if state.facts.battery_low:
         return state, (Rejected("start", "battery low"),)
+    if state.facts.arm_out:
+        return state, (Rejected("start", f"{ARM_OUT}: bring the arm to rest first"),)
     return _enter_step(replace(state, mode=Mode.RUNNING))
 
 
@@ -1323,6 +1371,8 @@ def describe(state: MissionState) -> str:
         text += f": waiting for {p.waiting_for}"
     if p.reason and state.mode not in (Mode.RUNNING, Mode.IDLE):
         text += f" ({p.reason})"
+    if state.facts.arm_out and ARM_OUT not in text:
+        text += f" [{ARM_OUT}]"
     return text
 
 

@@ -66,6 +66,8 @@ class OperatorStatus(Message):
     battery_voltage_v: float | None = None
     armed: bool | None = None
     airborne: bool | None = None
+    arm_out: bool = False
+    """The arm is away from rest and did not come back: nothing arms or takes off."""
     faults: list[str] = Field(default_factory=list)
 
 

@@ -30,5 +30,6 @@ def mission_status(
         battery_voltage_v=battery_voltage_v,
         armed=state.facts.armed,
         airborne=state.facts.airborne,
+        arm_out=state.facts.arm_out,
         faults=list(state.faults),
     )
