@@ -48,6 +48,18 @@ def test_the_unit_says_what_the_issue_asks() -> None:
     assert s["LogsDirectory"] == ["pipebotd"] and s["RuntimeDirectory"] == ["pipebotd"]
 
 
+def test_a_sigterm_mid_inspection_retracts_within_the_stop_timeout() -> None:
+    """systemd SIGKILLs after TimeoutStopSec: the retract's budget must fit in it, with the
+    shutdown's own few seconds (PX4 hold 2 s, recorder close) to spare."""
+    cfg = PipebotConfig.model_validate(
+        tomllib.loads((ROOT / "config" / "pipebotd.toml").read_text())
+    )
+    stop_s = float(unit_settings()["TimeoutStopSec"][0])
+    assert cfg.mission.stop_retract_s + 5.0 <= stop_s
+    # A retract started just before the budget ends still has its retries and one move.
+    assert cfg.mission.retract_retry_s < cfg.mission.stop_retract_s
+
+
 def test_the_shipped_config_fits_the_unit_directories() -> None:
     cfg = PipebotConfig.model_validate(
         tomllib.loads((ROOT / "config" / "pipebotd.toml").read_text())

@@ -65,6 +65,8 @@ from pipebotd.mission.task_manager import (
     Timeout,
     VehicleReport,
 )
+from pipebotd.operator.ctl import format_status
+from pipebotd.operator.status import mission_status
 from pipebotd.planning.plan import Plan, Segment, SegmentKind
 
 K = SegmentKind
@@ -1284,7 +1286,10 @@ def test_arm_out_refuses_start_and_blocks_arming_and_take_off() -> None:
     out = t.feed(Start())
     assert t.state.mode is Mode.IDLE
     assert out == (Rejected("start", "arm out: bring the arm to rest first"),)
-    assert "[arm out]" in tm.describe(t.state)
+    assert "[arm out]" in tm.describe(t.state)  # STATUS=
+    status = mission_status(t.state)  # pipebotctl status
+    assert status.arm_out and "ARM OUT" in format_status(status)
+    assert not mission_status(tm.initial_state(PAPER, CONFIG)).arm_out
     out_facts = tm.VehicleFacts(arm_out=True)
     assert Check.ARM_STOWED in tm.failed_checks(tm.step_checks(Command.ARM), out_facts)
     assert Check.ARM_STOWED in tm.failed_checks(PAPER[5].checks, out_facts)

@@ -372,8 +372,13 @@ class MissionRunner:
                     await self._retract(segment="rest")
             except (ArmError, TimeoutError) as exc:
                 self.submit(tm.ArmOut(str(exc)))
-                self._say(f"{exc}: waiting for the operator (start is refused until it rests)")
-                self._side(self._wait_arm_at_rest(), "arm-at-rest")
+                no_way = isinstance(exc.__cause__, NoWayBack)
+                self._say(
+                    f"{exc}: "
+                    + ("waiting for the operator" if no_way else "trying again while idle")
+                    + " (start is refused until it rests)"
+                )
+                self._side(self._wait_arm_at_rest(retract=not no_way), "arm-at-rest")
         self.submit(tm.VehicleReport(self.dev.autopilot.armed, self._airborne()))
         self._say(f"devices ready; plan: {len(self.phases)} phases, {self.plan.energy_j:.0f} J")
 
@@ -969,7 +974,7 @@ class MissionRunner:
                 except (DriverError, TimeoutError) as exc:  # ArmError is a DriverError
                     if loop.time() >= give_up:
                         raise ArmError(
-                            f"{tm.ARM_OUT} after {tries} tries in {retry_s:.0f} s: {exc}"
+                            f"still no answer after {tries} tries in {retry_s:.0f} s: {exc}"
                         ) from exc
                     if tries == 1:
                         self._say(f"retract: {exc}; trying again for up to {retry_s:.0f} s")
@@ -1004,13 +1009,19 @@ class MissionRunner:
         except (DriverError, TimeoutError, ArmTripped) as exc:
             self._say(f"stopping with the {tm.ARM_OUT}: {exc or 'retract timed out'}")
 
-    async def _wait_arm_at_rest(self) -> None:
-        """Found out at start-up with no way back: hold, read, and carry on once it rests."""
+    async def _wait_arm_at_rest(self, retract: bool) -> None:
+        """Found out at start-up: carry on once it rests. With a way back that failed on the
+        chains, try it again now and then (idle on the ground, nothing else moves); with
+        none, only read: the operator is bringing it to rest by hand."""
         while True:
             await asyncio.sleep(ARM_AT_REST_POLL_S)
             try:
+                if retract:
+                    async with asyncio.timeout(self.task_config.retract_timeout_s):
+                        await self._retract(segment="rest")
                 q = (await self.arm.read()).joints
-            except DriverError:
+            except (DriverError, TimeoutError) as exc:
+                retract = retract and not isinstance(exc.__cause__, NoWayBack)
                 continue
             if at_rest(self.cfg.arm_control, q):
                 self._say("the arm is at rest now")
