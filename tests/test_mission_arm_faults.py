@@ -163,7 +163,9 @@ async def test_an_arm_that_stays_out_keeps_the_robot_landed_and_disarmed(
     assert any(line.startswith("STATUS=ABORTED") and "arm out" in line for line in statuses), (
         statuses[-5:]
     )
-    assert any("arm out" in s["detail"] for s in run.messages("mission/fault"))
+    failed = [f for f in run.messages("mission/fault") if f["kind"] == "command_failed"]
+    assert failed and failed[-1]["safe_state"] == "ABORTED"
+    assert "still no answer after" in failed[-1]["detail"]
     assert run.complete()
 
 
@@ -203,9 +205,10 @@ async def _run_and_stop(
     return MissionRun(result, daemon), took
 
 
-async def _mid_contour(daemon: Daemon, feed: Subscription) -> None:
+async def _between_the_pipes(daemon: Daemon, feed: Subscription) -> None:
+    """Late in the deploy: rotated down through the gap, unfolding under the pipes."""
     with daemon.bus.subscribe("arm/tcp", maxsize=1000) as tcp:
-        await wait_topic(tcp, "arm/tcp", lambda t: t.segment == "contour" and t.t_s > 1.5)
+        await wait_topic(tcp, "arm/tcp", lambda t: t.segment == "deploy" and t.t_s > 7.0)
 
 
 async def test_sigterm_during_an_inspection_retracts_first(
@@ -213,10 +216,10 @@ async def test_sigterm_during_an_inspection_retracts_first(
 ) -> None:
     async with hil_process(SCENARIO, tmp_path) as (ports, control):
         run, took = await _run_and_stop(
-            compact_config(tmp_path), ports, control, tmp_path, _mid_contour
+            compact_config(tmp_path), ports, control, tmp_path, _between_the_pipes
         )
         q, held = await _arm(control)
-    print(f"SIGTERM mid-contour: retracted and stopped in {took:.2f} s")
+    print(f"SIGTERM between the pipes: retracted and stopped in {took:.2f} s")
     assert at_rest(ArmControl(), q) and held == []
     assert took < 20.0  # stop_retract_s, well inside the unit's TimeoutStopSec = 30 s
     assert _said(capsys, "stopping: the arm is at rest")
@@ -233,7 +236,7 @@ async def test_a_restart_with_the_arm_between_the_pipes_goes_back_through_the_ga
         first = tmp_path / "first"
         first.mkdir()
         _, _ = await _run_and_stop(
-            compact_config(first, stop_retract_s=0.001), ports, control, first, _mid_contour
+            compact_config(first, stop_retract_s=0.001), ports, control, first, _between_the_pipes
         )
         q_left, _ = await _arm(control)
         assert not at_rest(ArmControl(), q_left)

@@ -237,8 +237,9 @@ class MissionRunner:
         self._ready = False
         """The devices are up and the arm rests: the mission may start."""
         self._stopping = False
-        self._retracting = False
         """The run is ending (finished, or a signal): no event reaches the machine any more."""
+        self._retracting = False
+        """A retract is moving the arm (stopped now, it would be left out)."""
 
     # ------------------------------------------------------------------ MissionControl
 
