@@ -39,6 +39,7 @@ from tests.mission_rig import (
 
 SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
 pytestmark = pytest.mark.timeout(240)
+FAULTS_THAT_RETRACT = ("servo_fault", "phase_failed")
 
 
 async def _arm(control: HilControl) -> tuple[ArmJoints, list[str]]:
@@ -84,7 +85,9 @@ async def test_the_retract_waits_out_a_silent_chain(
             await wait_topic(tcp, "arm/tcp", lambda t: t.segment == segment and t.t_s > 1.0)
             marks["silent"] = time.monotonic()
             await _silence(control, device, silent_s)
-            await wait_topic(feed, "mission/fault", lambda f: f.kind in ("servo_fault",))
+            # A silent chain fails the phase: a servo fault (the arm's read) or, mid-contour,
+            # the probe's read (phase_failed); either way the inspection's safe exit retracts.
+            await wait_topic(feed, "mission/fault", lambda f: f.kind in FAULTS_THAT_RETRACT)
             await wait_topic(tcp, "arm/tcp", lambda t: t.segment == "retrieve")
             marks["retract"] = time.monotonic()
         # The retract done, the mission goes on (the inspection skipped): roll back.
@@ -105,7 +108,7 @@ async def test_the_retract_waits_out_a_silent_chain(
         f"{marks['rest'] - marks['silent']:.2f} s after it; {m['reason']}"
     )
     assert marks["at_rest"] == 1.0 and at_rest(ArmControl(), q) and held == []
-    assert run.fault_kinds()[0] == "servo_fault"
+    assert run.fault_kinds()[0] in FAULTS_THAT_RETRACT
     assert not m["arm_out"] and "arm out" not in m["reason"]
     assert m["reason"].startswith("operator abort")
     assert world["contact"] == "array"  # never took off with the arm out
