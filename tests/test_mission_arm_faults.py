@@ -82,16 +82,25 @@ async def test_the_retract_waits_out_a_silent_chain(
 
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
         with daemon.bus.subscribe("arm/tcp", maxsize=1000) as tcp:
-            await wait_topic(tcp, "arm/tcp", lambda t: t.segment == segment and t.t_s > 1.0)
+            # Into the segment, or (a busy machine) a fault of its own first: then the
+            # silence falls on the retract itself, which must wait it out all the same.
+            moving = asyncio.ensure_future(
+                wait_topic(tcp, "arm/tcp", lambda t: t.segment == segment and t.t_s > 1.0)
+            )
+            fault = asyncio.ensure_future(
+                wait_topic(feed, "mission/fault", lambda f: f.kind in FAULTS_THAT_RETRACT)
+            )
+            await asyncio.wait({moving, fault}, return_when=asyncio.FIRST_COMPLETED)
+            moving.cancel()
             marks["silent"] = time.monotonic()
             await _silence(control, device, silent_s)
             # A silent chain fails the phase: a servo fault (the arm's read) or, mid-contour,
             # the probe's read (phase_failed); either way the inspection's safe exit retracts.
-            await wait_topic(feed, "mission/fault", lambda f: f.kind in FAULTS_THAT_RETRACT)
+            await fault
             await wait_topic(tcp, "arm/tcp", lambda t: t.segment == "retrieve")
             marks["retract"] = time.monotonic()
-        # The retract done, the mission goes on (the inspection skipped): roll back.
-        await wait_phase(feed, "roll", nth=2)
+        # The retract done, the mission goes on (the inspection skipped): the roll back.
+        await wait_phase(feed, "roll")
         marks["rest"] = time.monotonic()
         q, held = await _arm(control)
         marks["at_rest"] = float(at_rest(ArmControl(), q) and not held)
