@@ -162,7 +162,8 @@ async def test_an_arm_that_stays_out_keeps_the_robot_landed_and_disarmed(
         listener.join()
         notify.close()
     m = run.mission
-    print(f"arm out: {m['reason']} (run {took:.1f} s)")
+    with capsys.disabled():
+        print(f"arm out: {m['reason']} (run {took:.1f} s)")
     assert run.result.exit_code == 1
     assert m["arm_out"] and m["reason"].startswith("arm out")
     assert "tries in 2 s" in m["reason"]
@@ -231,7 +232,8 @@ async def test_sigterm_during_an_inspection_retracts_first(
             compact_config(tmp_path), ports, control, tmp_path, _between_the_pipes
         )
         q, held = await _arm(control)
-    print(f"SIGTERM between the pipes: retracted and stopped in {took:.2f} s")
+    with capsys.disabled():
+        print(f"SIGTERM between the pipes: retracted and stopped in {took:.2f} s")
     assert at_rest(ArmControl(), q) and held == []
     assert took < 20.0  # stop_retract_s, well inside the unit's TimeoutStopSec = 30 s
     assert _said(capsys, "stopping: the arm is at rest")
@@ -264,7 +266,8 @@ async def test_a_restart_with_the_arm_between_the_pipes_goes_back_through_the_ga
             compact_config(second, autostart=False), ports, control, second, ready
         )
         q, held = await _arm(control)
-    print(f"left at {q_left}; after the restart at rest: {at_rest(ArmControl(), q)}")
+    with capsys.disabled():
+        print(f"left at {q_left}; after the restart at rest: {at_rest(ArmControl(), q)}")
     assert at_rest(ArmControl(), q) and held == []  # no link met a pipe on the way
     assert _said(capsys, "back along its deploy path")
     tcp = [t for t in run.messages("arm/tcp") if t["segment"] == "rest"]
