@@ -73,13 +73,13 @@ class PlanChecker:
 
     # ---- primitive checks ----
 
-    def collisions(self, pts: Array, touching: str | None, tol: float = TOL) -> list[str]:
-        """Eq. 22 against every pipe and leg, except those of the touched array and its Γ peers."""
+    def collisions(
+        self, pts: Array, touching: str | None, tol: float = TOL, also: str | None = None
+    ) -> list[str]:
+        """Eq. 22 against every pipe and leg, except those of the touched array (and, on a
+        Γ crossing only, of the array it rolls onto: ``also``)."""
         pp = self.sc.planner
-        skip: set[int] = set()
-        if touching is not None:
-            i = self.by_name[touching].index
-            skip = {j for j in range(len(self.arrays)) if self.gamma[i][j]}
+        skip = {self.by_name[n].index for n in (touching, also) if n is not None}
         out = []
         for g in self.arrays:
             if g.index in skip:
@@ -209,8 +209,47 @@ class PlanChecker:
                     [g0.to_p(p) for p in w], s.waypoints_p, atol=1e-9
                 ):
                     errs.append("waypoints_p are not the waypoints in {P_i}")
-                errs.extend(self.collisions(_samples(s.waypoints_e), names[0]))
+                errs.extend(self.roll_collisions(w, on))
         return errs
+
+    def at_end(self, g: ArrayGeometry, p: Array) -> bool:
+        q = g.to_p(p)
+        run = g.spec.length_m * math.cos(math.radians(g.spec.slope_deg))
+        return bool(abs(q[0]) < TOL or abs(q[0] - run) < TOL)
+
+    def roll_collisions(self, w: list[Array], on: list[ArrayGeometry | None]) -> list[str]:
+        """Eq. 22 along a roll, step by step. A step ignores its own array; only the steps of
+        a Γ crossing (the connector between two arrays' ends, and the steps from a station
+        to the end it crosses at) also ignore the other array, and the station where that
+        exemption starts must itself be clear of the other array."""
+        out: list[str] = []
+        for k in range(len(w) - 1):
+            g0, g1 = on[k], on[k + 1]
+            assert g0 is not None and g1 is not None
+            also: str | None = None
+            if g0.index != g1.index:
+                also = g1.spec.name
+            else:
+                # a step to or from this array's very end: the approach of a Γ crossing
+                for end, station in ((w[k + 1], w[k]), (w[k], w[k + 1])):
+                    if not self.at_end(g0, end):
+                        continue
+                    peers = [
+                        g
+                        for g in self.arrays
+                        if g.index != g0.index and self.gamma[g0.index][g.index]
+                    ]
+                    if len(peers) != 1:
+                        out.append(f"rolls to the end of {g0.spec.name} with no single Γ peer")
+                        continue
+                    also = peers[0].spec.name
+                    out.extend(
+                        f"the crossing starts at {station} too near: {e}"
+                        for e in self.collisions(station[None, :], g0.spec.name)
+                    )
+            pts = _samples([tuple(w[k]), tuple(w[k + 1])])
+            out.extend(self.collisions(pts, g0.spec.name, also=also))
+        return out
 
     def pattern_problems(self, plan: Plan) -> list[str]:
         errs: list[str] = []
@@ -289,11 +328,9 @@ def test_paper_exact_plan_is_the_13_phases_of_the_experiment(
     paper: Scenario, paper_exact: Plan
 ) -> None:
     assert_valid(paper, paper_exact)
-    assert kinds(paper_exact) == (["takeoff", "fly", "land", "roll", "inspect"] * 2) + [
-        "takeoff",
-        "fly",
-        "land",
-    ]
+    # the 13 phases of §V-A, and a roll before a take-off where the optimum rolls to it
+    word = "".join(k[0] for k in kinds(paper_exact))
+    assert re.fullmatch(r"(r?tflri){2}r?tfl", word), word
     assert [s.inspection_point for s in paper_exact.segments if s.kind is SegmentKind.INSPECT] == [
         "IP-1",
         "IP-2",
@@ -529,7 +566,8 @@ def test_too_steep_array_cannot_be_landed_on(paper: Scenario) -> None:
     arrays = [a.model_dump() for a in paper.arrays]
     arrays[1]["slope_deg"] = 20.0
     ips = [p.model_dump() for p in paper.inspection_points]
-    ips[1]["position_e"] = [3.0, 8.0, 1.5]  # at the start, where the slope begins
+    # near the start, where the slope begins (but past the end margin)
+    ips[1]["position_e"] = [3.3, 8.0, 1.5 + 0.3 * math.tan(math.radians(20.0))]
     sc = variant(paper, arrays=arrays, inspection_points=ips)
     with pytest.raises(PlanningError, match="IP-2"):
         plan_mission(sc, "exact")
@@ -559,8 +597,8 @@ def test_plan_json_round_trips(paper_exact: Plan) -> None:
     again = Plan.model_validate_json(paper_exact.model_dump_json())
     assert again == paper_exact
     roll = next(s for s in paper_exact.segments if s.kind is SegmentKind.ROLL)
-    # It starts at the first δ station clear of the array's end (end_margin_m 0.25 m).
-    assert roll.waypoints_p is not None and roll.waypoints_p[0][0] == pytest.approx(0.5)
+    # It starts at the station at the end of the standing range (end_margin_m 0.25 m).
+    assert roll.waypoints_p is not None and roll.waypoints_p[0][0] == pytest.approx(0.25)
 
 
 def test_landings_and_rolls_keep_clear_of_the_array_ends(paper_exact: Plan) -> None:
@@ -647,7 +685,7 @@ def test_pipe_states_are_drawn_with_probability_lambda(paper: Scenario) -> None:
 
 def test_smoothing_keeps_standing_nodes_and_never_costs_more(paper: Scenario) -> None:
     lat = build_lattice(paper)
-    dropped = 0
+    gained = 0.0
     for a, b in (
         (lat.home, lat.inspection_nodes["IP-1"]),
         (lat.inspection_nodes["IP-2"], lat.home),
@@ -656,11 +694,11 @@ def test_smoothing_keeps_standing_nodes_and_never_costs_more(paper: Scenario) ->
         assert found is not None
         raw = found[0]
         smooth = smooth_path(lat, raw)
-        assert [n for n in raw if lat.kind[n] != AIR] == [n for n in smooth if lat.kind[n] != AIR]
-        assert set(smooth) <= set(raw)
-        dropped += len(raw) - len(smooth)
+        standing = [n for n in raw if lat.kind[n] != AIR]
+        assert np.array_equal(smooth.pos[smooth.kind != AIR], lat.pos[standing])
         assert path_cost(lat, smooth) <= found[1] + 1e-9
-    assert dropped > 0
+        gained += found[1] - path_cost(lat, smooth)
+    assert gained > 1.0
 
 
 def test_two_points_on_one_array_are_joined_by_rolling(paper: Scenario) -> None:

@@ -125,15 +125,24 @@ class PlannerParams(_Model):
     beta_deg: Annotated[float, Field(gt=0, lt=90)] = 15.0
     e_fly_over_e_roll: Annotated[float, Field(ge=1)] = 3.0
     e_roll_j_per_m: Positive = 40.0
+    """Absolute energy per metre rolled (J/m); flying costs e_fly_over_e_roll times more."""
     end_margin_m: Annotated[float, Field(ge=0)] = 0.25
     """Landing and rolling stations stay this far from an array's ends: the base must stand
-    on the pipes (the base follower keeps 0.15 m; the rollers' half-wheelbase is 0.11 m)."""
-    """Absolute energy per metre rolled (J/m); flying costs e_fly_over_e_roll times more."""
+    on the pipes (the base follower keeps 0.15 m; the rollers' half-wheelbase is 0.11 m).
+    An inspection point inside the margin is refused; only a roll across a Γ joint passes it."""
     max_slope_deg: Annotated[float, Field(ge=0, le=45)] = 10.0
     max_iterations: Annotated[int, Field(gt=0)] = 4000
     neighbour_radius_m: Positive = 1.5
     cruise_height_m: Annotated[float, Field(ge=0)] = 0.0
     """Optional minimum flight height above ground; 0 leaves it to the lattice."""
+    min_climb_m: Annotated[float, Field(ge=0)] = 0.3
+    """A take-off climbs (a landing descends) at least this far straight up from where the
+    robot stands, and further when Eq. 22 needs it: clear of the pad and the ground effect."""
+    max_connector_m: Positive = 1.0
+    """Longest connector between the joined ends of two arrays connected in Γ (Eq. 24)."""
+    max_memory_mib: Annotated[float, Field(gt=0)] = 400.0
+    """The lattice is refused, before anything is allocated, when its estimated size exceeds
+    this (the Raspberry Pi has 1 GiB for everything)."""
 
 
 class Scenario(_Model):
@@ -157,6 +166,13 @@ class Scenario(_Model):
         names = [a.name for a in self.arrays]
         if len(set(names)) != len(names):
             raise ValueError(f"array names must be unique: {names}")
+        ip_names = [p.name for p in self.inspection_points]
+        twice = sorted({n for n in ip_names if ip_names.count(n) > 1})
+        if twice:
+            raise ValueError(
+                f"inspection point names must be unique: {', '.join(map(repr, twice))} "
+                "given more than once"
+            )
         lo, hi = self.workspace_min_e, self.workspace_max_e
         if any(a >= b for a, b in zip(lo, hi, strict=True)):
             raise ValueError("workspace_min_e must be below workspace_max_e on every axis")
@@ -194,7 +210,7 @@ class Scenario(_Model):
             if all(zl <= x <= zh for zl, x, zh in zip(z.min_e, self.home_e, z.max_e, strict=True)):
                 raise ValueError(f"home_e {self.home_e} lies inside no-fly zone {z.name!r}")
         for p in self.inspection_points:
-            _on_centre_line(p, self.arrays[names.index(p.array)])
+            _on_centre_line(p, self.arrays[names.index(p.array)], self.planner.end_margin_m)
         n = len(self.arrays)
         if self.connection is not None:
             g = self.connection
@@ -244,8 +260,9 @@ def _arrays_overlap(a: PipeArray, b: PipeArray) -> bool:
     return True
 
 
-def _on_centre_line(p: InspectionPoint, a: PipeArray) -> None:
-    """An inspection point must lie on its array's top centre-line, within the pipes' length."""
+def _on_centre_line(p: InspectionPoint, a: PipeArray, end_margin_m: float) -> None:
+    """An inspection point must lie on its array's top centre-line, within the pipes' length
+    and at least ``end_margin_m`` (along the pipes) from either end, where the base stands."""
     yaw = math.radians(a.yaw_deg)
     dx, dy = p.position_e[0] - a.origin_e[0], p.position_e[1] - a.origin_e[1]
     x_p = math.cos(yaw) * dx + math.sin(yaw) * dy
@@ -256,6 +273,14 @@ def _on_centre_line(p: InspectionPoint, a: PipeArray) -> None:
         raise ValueError(
             f"inspection point {p.name!r} is {x_p:.3f} m along array {a.name!r}, "
             f"outside its pipes (0..{run:.3f} m)"
+        )
+    s_m = x_p / math.cos(math.radians(a.slope_deg))
+    margin = min(end_margin_m, a.length_m / 2)
+    if not (margin - 1e-6 <= s_m <= a.length_m - margin + 1e-6):
+        raise ValueError(
+            f"inspection point {p.name!r} is {s_m:.3f} m along array {a.name!r}, inside the "
+            f"end margin (planner.end_margin_m {end_margin_m:g} m of {a.length_m:g} m pipes): "
+            "the base cannot stand there"
         )
     if abs(y_p) > a.half_width_m():
         raise ValueError(

@@ -2,7 +2,9 @@
 
 Prints a summary of the plan, writes it as JSON (``Plan.model_dump_json``) and,
 on request, a picture of the site and the path coloured by mode, top and side
-views (like Fig. 27). Exit status: 0 planned, 1 no plan exists, 2 bad input.
+views (like Fig. 27). Exit status: 0 planned, 1 no plan exists, 2 bad input (a
+scenario the planner cannot plan as given, or any other planner failure: one line
+on stderr, never a traceback).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import TextIO
 
 from pipebotd.config.loader import ConfigError, load_scenario
 from pipebotd.config.scenario import Scenario
-from pipebotd.planning.errors import PlanningError
+from pipebotd.planning.errors import PlanningError, ScenarioError
 from pipebotd.planning.lattice import ROBOT_LANDED_HEIGHT_M
 from pipebotd.planning.mission import plan_mission
 from pipebotd.planning.plan import Plan, SegmentKind
@@ -136,6 +138,10 @@ def draw_plan(scenario: Scenario, plan: Plan, out: Path) -> None:
     plt.close(fig)
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
 def plan_cli(argv: Sequence[str] | None = None, stdout: TextIO | None = None) -> int:
     """Entry point of ``pipebotd plan``; returns the exit status."""
     out = stdout or sys.stdout
@@ -152,11 +158,20 @@ def plan_cli(argv: Sequence[str] | None = None, stdout: TextIO | None = None) ->
         plan = plan_mission(
             scenario, args.mode, seed=args.seed, robot_landed_height_m=args.landed_height
         )
+    except ScenarioError as exc:
+        print(f"pipebotd plan: {_one_line(exc)}", file=sys.stderr)
+        return 2
     except PlanningError as exc:
-        print(f"pipebotd plan: no plan: {exc}", file=sys.stderr)
+        print(f"pipebotd plan: no plan: {_one_line(exc)}", file=sys.stderr)
         return 1
-    except ValueError as exc:
-        print(f"pipebotd plan: {exc}", file=sys.stderr)
+    except (ValueError, ArithmeticError, MemoryError) as exc:
+        print(f"pipebotd plan: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # a planner bug must still be one line, not a traceback
+        print(
+            f"pipebotd plan: planner failed: {type(exc).__name__}: {_one_line(exc)}",
+            file=sys.stderr,
+        )
         return 2
     print(summary(plan), file=out)
     if args.json is not None:

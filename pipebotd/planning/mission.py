@@ -47,6 +47,14 @@ from pipebotd.planning.lattice import (
 from pipebotd.planning.plan import Plan, Segment, SegmentKind
 from pipebotd.planning.pphr import run_pphr
 from pipebotd.planning.search import exact_path
+from pipebotd.planning.smoothing import (
+    Route,
+    route_cost,
+    route_from_nodes,
+    smooth_route,
+    smooth_routes,
+    step_costs,
+)
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -79,63 +87,29 @@ def mission_legs(lattice: HybridLattice) -> list[Leg]:
 
 
 def edge_cost(lattice: HybridLattice, u: int, v: int) -> float:
-    """Eq. 25 for one branch: rolling when both ends stand on pipes, flying otherwise."""
+    """Eq. 25 for one lattice branch: rolling (a Γ crossing: its polyline) or flying."""
+    c = lattice.crossings.get((u, v))
+    if c is not None:
+        return c.length_m * lattice.e_roll
     d = float(np.linalg.norm(lattice.pos[v] - lattice.pos[u]))
     rolling = lattice.kind[u] == PIPE and lattice.kind[v] == PIPE
     return d * (lattice.e_roll if rolling else lattice.e_fly)
 
 
-def path_cost(lattice: HybridLattice, path: list[int]) -> float:
+def path_cost(lattice: HybridLattice, path: list[int] | Route) -> float:
+    """Eq. 25 of a lattice path (node ids) or of a route."""
+    if isinstance(path, Route):
+        return route_cost(lattice, path)
     return sum(edge_cost(lattice, a, b) for a, b in itertools.pairwise(path))
 
 
-def smooth_path(lattice: HybridLattice, path: list[int]) -> list[int]:
-    """Drop the non-essential aerial nodes (§IV-D); pipe and ground nodes are all kept.
-
-    Among the sub-sequences of the path that keep every standing node, the one
-    of least Eq. 25 cost whose shortcuts are feasible branches (collision-free,
-    inside the cone at a take-off or landing) — a shortest path over the path's
-    own visibility graph, checked in one batch.
-    """
-    m = len(path)
-    if m < 3:
-        return list(path)
-    kinds = lattice.kind[np.array(path)]
-    pairs_i: list[int] = []
-    pairs_j: list[int] = []
-    for i in range(m):
-        j = i + 2
-        while j < m and kinds[j - 1] == AIR:
-            if not (kinds[i] != AIR and kinds[j] != AIR):
-                pairs_i.append(i)
-                pairs_j.append(j)
-            j += 1
-    feasible: dict[tuple[int, int], bool] = {}
-    if pairs_i:
-        pi = np.array(pairs_i)
-        pj = np.array(pairs_j)
-        nodes = np.array(path)
-        ok = lattice.branch_feasible(nodes[pi], nodes[pj])
-        feasible = {(a, b): bool(f) for a, b, f in zip(pairs_i, pairs_j, ok.tolist(), strict=True)}
-    best = np.full(m, np.inf)
-    prev = np.full(m, -1, dtype=np.int64)
-    best[0] = 0.0
-    for j in range(1, m):
-        c = best[j - 1] + edge_cost(lattice, path[j - 1], path[j])
-        best[j], prev[j] = c, j - 1
-        for i in range(j - 1):
-            if feasible.get((i, j)):
-                c = best[i] + edge_cost(lattice, path[i], path[j])
-                if c < best[j] - 1e-12:
-                    best[j], prev[j] = c, i
-    out = [m - 1]
-    while out[-1] != 0:
-        out.append(int(prev[out[-1]]))
-    return [path[k] for k in reversed(out)]
+def smooth_path(lattice: HybridLattice, path: list[int], max_rounds: int = 16) -> Route:
+    """The lattice path as a route, each flight shortened (see :mod:`smoothing`)."""
+    return smooth_route(lattice, route_from_nodes(lattice, path), max_rounds)
 
 
-def _edge_kind(lattice: HybridLattice, u: int, v: int) -> SegmentKind:
-    ku, kv = lattice.kind[u], lattice.kind[v]
+def _step_kind(route: Route, i: int) -> SegmentKind:
+    ku, kv = route.kind[i], route.kind[i + 1]
     if ku == AIR and kv == AIR:
         return SegmentKind.FLY
     if ku != AIR and kv == AIR:
@@ -149,27 +123,31 @@ def _tuple(p: Array) -> tuple[float, float, float]:
     return (float(p[0]), float(p[1]), float(p[2]))
 
 
+def _name(lattice: HybridLattice, array: int) -> str | None:
+    return lattice.arrays[array].spec.name if array >= 0 else None
+
+
 def _array_name(lattice: HybridLattice, node: int) -> str | None:
-    a = int(lattice.array_of[node])
-    return lattice.arrays[a].spec.name if a >= 0 else None
+    return _name(lattice, int(lattice.array_of[node]))
 
 
 def _segment(
-    lattice: HybridLattice, kind: SegmentKind, nodes: list[int], point: str | None
+    lattice: HybridLattice, kind: SegmentKind, route: Route, idx: list[int], point: str | None
 ) -> Segment:
-    pts = lattice.pos[np.array(nodes)]
-    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(nodes) > 1 else 0.0
-    cost = sum(edge_cost(lattice, a, b) for a, b in itertools.pairwise(nodes))
+    part = route.take(idx)
+    pts = part.pos
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) if len(idx) > 1 else 0.0
+    cost = float(step_costs(lattice, part).sum()) if kind is not SegmentKind.INSPECT else 0.0
     array: str | None = None
     waypoints_p = None
     if kind is SegmentKind.ROLL:
-        array = _array_name(lattice, nodes[0])
-        geo = lattice.arrays[int(lattice.array_of[nodes[0]])]
+        array = _name(lattice, int(part.array[0]))
+        geo = lattice.arrays[int(part.array[0])]
         waypoints_p = [_tuple(geo.to_p(p)) for p in pts]
     elif kind is SegmentKind.TAKEOFF:
-        array = _array_name(lattice, nodes[0])
+        array = _name(lattice, int(part.array[0]))
     elif kind is SegmentKind.LAND:
-        array = _array_name(lattice, nodes[-1])
+        array = _name(lattice, int(part.array[-1]))
     return Segment(
         kind=kind,
         waypoints_e=[_tuple(p) for p in pts],
@@ -181,35 +159,35 @@ def _segment(
     )
 
 
-def leg_segments(lattice: HybridLattice, path: list[int], leg: Leg) -> list[Segment]:
+def leg_segments(lattice: HybridLattice, route: Route, leg: Leg) -> list[Segment]:
     """Cut one sub-path into typed segments (see the module docstring for the pattern)."""
     runs: list[tuple[SegmentKind, list[int]]] = []
-    for u, v in itertools.pairwise(path):
-        k = _edge_kind(lattice, u, v)
+    for i in range(len(route) - 1):
+        k = _step_kind(route, i)
         # a roll onto a connected array stays in the frame of the array it started on
         if (
             runs
             and runs[-1][0] is k
             and k in (SegmentKind.FLY, SegmentKind.ROLL)
-            and (k is SegmentKind.FLY or lattice.array_of[u] == lattice.array_of[runs[-1][1][0]])
+            and (k is SegmentKind.FLY or route.array[i] == route.array[runs[-1][1][0]])
         ):
-            runs[-1][1].append(v)
+            runs[-1][1].append(i + 1)
             continue
-        runs.append((k, [u, v]))
+        runs.append((k, [i, i + 1]))
     # a take-off straight into a landing still gets its (zero-length) flight in between
     fixed: list[tuple[SegmentKind, list[int]]] = []
-    for kind, nodes in runs:
+    for kind, idx in runs:
         if kind is SegmentKind.LAND and (not fixed or fixed[-1][0] is not SegmentKind.FLY):
-            fixed.append((SegmentKind.FLY, [nodes[0]]))
-        fixed.append((kind, nodes))
+            fixed.append((SegmentKind.FLY, [idx[0]]))
+        fixed.append((kind, idx))
+    last = len(route) - 1
     if leg.inspection_point is not None:
         if not fixed or fixed[-1][0] is not SegmentKind.ROLL:
-            fixed.append((SegmentKind.ROLL, [path[-1]]))
-        fixed.append((SegmentKind.INSPECT, [path[-1]]))
-    segs = [_segment(lattice, k, n, leg.inspection_point) for k, n in fixed]
+            fixed.append((SegmentKind.ROLL, [last]))
+        fixed.append((SegmentKind.INSPECT, [last]))
+    segs = [_segment(lattice, k, route, n, leg.inspection_point) for k, n in fixed]
     if leg.inspection_point is not None:
-        last = segs[-1]
-        segs[-1] = last.model_copy(update={"array": _array_name(lattice, path[-1])})
+        segs[-1] = segs[-1].model_copy(update={"array": _name(lattice, int(route.array[last]))})
     return segs
 
 
@@ -223,27 +201,34 @@ def _unreachable_reason(lattice: HybridLattice, leg: Leg) -> str:
             "the landing point collides with another array's pipes or supports, lies in a "
             "no-fly zone, or sits on an array steeper than max_slope_deg"
         )
-    # the pipe nodes the goal can roll to, and whether any of them has a landing branch
-    reach = {goal}
-    frontier = [goal]
-    has_landing = False
-    while frontier:
-        u = frontier.pop()
-        nb, _ = lattice.neighbours(u)
-        for v in nb.tolist():
-            if lattice.kind[v] == AIR:
-                has_landing = True
-            elif lattice.kind[v] == PIPE and v not in reach:
-                reach.add(v)
-                frontier.append(v)
-    if lattice.kind[goal] == PIPE and not has_landing:
-        arrays = sorted({_array_name(lattice, v) or "?" for v in reach})
+    # everything connected to the goal, whatever the cost
+    seen = np.zeros(lattice.n_nodes, dtype=bool)
+    seen[goal] = True
+    frontier = np.array([goal], dtype=np.int64)
+    while frontier.size:
+        starts, ends = lattice.indptr[frontier], lattice.indptr[frontier + 1]
+        nb = np.concatenate([lattice.dst[a:b] for a, b in zip(starts, ends, strict=True)])
+        nb = np.unique(nb[~seen[nb]])
+        seen[nb] = True
+        frontier = nb
+    if seen[leg.source]:
+        return "every route to it is blocked by obstacles or no-fly zones"
+    arrays = sorted(
+        {_array_name(lattice, int(v)) or "?" for v in np.flatnonzero(seen & (lattice.kind == PIPE))}
+    )
+    where = f"array(s) {', '.join(arrays)}" if arrays else "the home pad"
+    n_air = int(np.count_nonzero(seen & (lattice.kind == AIR)))
+    cone = f"{lattice.params.beta_deg:g}° cone (Eq. 23)"
+    if n_air == 0:
         return (
-            f"no landing branch inside the {lattice.params.beta_deg:g}° cone (Eq. 23) is free of "
-            f"obstacles and no-fly zones on array(s) {', '.join(arrays)}, and no array connected "
-            "in Γ offers one"
+            f"no landing branch inside the {cone} is free of obstacles and no-fly zones on "
+            f"{where}, and no array connected in Γ offers one"
         )
-    return "every route to it is blocked by obstacles or no-fly zones"
+    return (
+        f"the landings inside the {cone} above {where} lead nowhere: the air above is "
+        f"enclosed by obstacles or no-fly zones ({n_air} air nodes reachable from it), and "
+        "no array connected in Γ offers another way"
+    )
 
 
 @dataclass
@@ -254,11 +239,14 @@ class _Solved:
 
 def _never_rolling_energy(lattice: HybridLattice, legs: list[Leg]) -> float:
     total = 0.0
+    paths = []
     for leg in legs:
         found = exact_path(lattice, leg.source, leg.goal, allow_roll=False)
         if found is None:
             return float("nan")
-        total += path_cost(lattice, smooth_path(lattice, found[0]))
+        paths.append(route_from_nodes(lattice, found[0]))
+    for route in smooth_routes(lattice, paths):
+        total += route_cost(lattice, route)
     return total
 
 
@@ -333,9 +321,10 @@ def plan_mission(
         first_feasible = run.first_feasible_s
     segments: list[Segment] = []
     lattice_cost = 0.0
-    for leg, s in zip(legs, solved, strict=True):
+    routes = smooth_routes(lattice, [route_from_nodes(lattice, s.path) for s in solved])
+    for leg, s, route in zip(legs, solved, routes, strict=True):
         lattice_cost += s.lattice_cost
-        segments.extend(leg_segments(lattice, smooth_path(lattice, s.path), leg))
+        segments.extend(leg_segments(lattice, route, leg))
     segments = _with_headings(scenario, segments)
     planning_time = time.perf_counter() - t0
     flown = sum(s.length_m for s in segments if s.kind in _FLYING)
