@@ -358,7 +358,7 @@ class HybridLattice:
 
 def _grid_count(lo: float, hi: float, delta: float) -> int:
     span = (hi - lo) / delta
-    if not math.isfinite(span) or span > 1e9:
+    if not math.isfinite(span):
         raise ScenarioError(
             f"planner.delta_m {delta:g} m over a workspace span of {hi - lo:g} m gives "
             "too many air nodes: raise planner.delta_m or shrink the workspace"
