@@ -233,7 +233,7 @@ def test_connector_too_steep_says_why() -> None:
     arrays[1]["origin_e"] = [5.5, 3.0, 1.8]
     ips = [p.model_dump() for p in base.inspection_points]
     ips[1]["position_e"] = [8.0, 3.0, 1.8]
-    with pytest.raises(ScenarioError, match="climbs .*max_slope_deg"):
+    with pytest.raises(ScenarioError, match=r"climbs .*max_slope_deg"):
         plan_mission(three_arrays(arrays=arrays, inspection_points=ips), "exact")
 
 
