@@ -131,7 +131,9 @@ class PlannerParams(_Model):
     on the pipes (the base follower keeps 0.15 m; the rollers' half-wheelbase is 0.11 m).
     An inspection point inside the margin is refused; only a roll across a Γ joint passes it."""
     max_slope_deg: Annotated[float, Field(ge=0, le=45)] = 10.0
-    max_iterations: Annotated[int, Field(gt=0)] = 4000
+    max_iterations: Annotated[int, Field(gt=0)] = 600
+    """PP-HR iterations per sub-path (each tree); the goal-directed connect step and the
+    exact pass over the explored corridor reach the lattice optimum well within this."""
     neighbour_radius_m: Positive = 1.5
     cruise_height_m: Annotated[float, Field(ge=0)] = 0.0
     """Optional minimum flight height above ground; 0 leaves it to the lattice."""

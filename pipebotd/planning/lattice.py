@@ -344,6 +344,7 @@ class HybridLattice:
         stand = np.where(trans01[:, None], p0, p1)
         if np.any(trans):
             ok[trans] &= self.cone_ok(air[trans], stand[trans])
+            ok[trans] &= air[trans, 2] >= stand[trans, 2] + self.params.min_climb_m - 1e-9
         ok &= self.air_point_ok(air)
         if np.any(~trans):
             ok[~trans] &= self.air_point_ok(p1[~trans])
@@ -449,58 +450,75 @@ def inspection_station_s(g: ArrayGeometry, position_e: list[float]) -> float:
 # ---- exact heights above a standing node ----
 
 
-def _vertical_distance(base: Array, h: Array, a: Array, b: Array) -> Array:
-    """Distance from base[i] + h[i, k]·ẑ to segment a[k]→b[k] (n×k)."""
-    p = base[:, None, :] + h[:, :, None] * np.array([0.0, 0.0, 1.0])
-    ab = b - a
-    ab2 = np.maximum(np.einsum("kd,kd->k", ab, ab), 1e-12)
-    t = np.clip(np.einsum("nkd,kd->nk", p - a[None], ab) / ab2, 0.0, 1.0)
-    out: Array = np.linalg.norm(p - (a[None] + t[:, :, None] * ab[None]), axis=2)
-    return out
+def _quadratic_below_zero(qa: Array, qb: Array, qc: Array) -> tuple[Array, Array]:
+    """The open interval where qa·h² + 2·qb·h + qc < 0 (qa ≥ 0); empty as (inf, -inf)."""
+    disc = qb * qb - qa * qc
+    ok = (qa > 1e-15) & (disc > 0)
+    root = np.sqrt(np.where(ok, disc, 0.0))
+    safe = np.where(ok, qa, 1.0)
+    lo = np.where(ok, (-qb - root) / safe, np.inf)
+    hi = np.where(ok, (-qb + root) / safe, -np.inf)
+    return lo, hi
 
 
 def blocked_heights(obstacles: Obstacles, base: Array, top: float) -> tuple[Array, Array]:
-    """Per node and obstacle, the open interval of heights h ∈ [0, top] above ``base`` where
-    the point base + h·ẑ violates the obstacle's clearance (n×k lows and highs; low > high
-    when it never does). Distance to a segment is convex along a line, so the violated set
-    is one interval: its minimum by golden section, its ends by bisection (to 1e-10 m)."""
+    """Per node and obstacle, the open interval of heights h above ``base`` where the point
+    base + h·ẑ violates the obstacle's clearance (n×k lows and highs; low > high when it
+    never does), in closed form.
+
+    Eq. 22's forbidden set round a segment is a capsule (a cylinder of radius r_robot +
+    r_obstacle + MoS with a sphere at each end); it is convex, so a vertical line meets
+    it in one interval: the union of where it meets the two spheres and the cylinder
+    between the end planes (each a quadratic in h). Boxes are slabs in z.
+    """
     n = base.shape[0]
     lo_out = np.full((n, obstacles.n_obs), np.inf)
     hi_out = np.full((n, obstacles.n_obs), -np.inf)
     k = obstacles.n_seg
     if k and n:
-        a, b, thr = obstacles.seg_a, obstacles.seg_b, obstacles.seg_threshold
-
-        def f(h: Array) -> Array:
-            out: Array = _vertical_distance(base, h, a, b) - thr[None, :]
-            return out
-
-        x0, x1 = np.zeros((n, k)), np.full((n, k), top)
-        g = (math.sqrt(5) - 1) / 2
-        for _ in range(90):
-            c = x1 - g * (x1 - x0)
-            d = x0 + g * (x1 - x0)
-            left = f(c) < f(d)
-            x1 = np.where(left, d, x1)
-            x0 = np.where(left, x0, c)
-        h_min = (x0 + x1) / 2
-        hit = f(h_min) < 0
-        # lower end: f decreasing on [0, h_min]; upper end: increasing on [h_min, top]
-        l0, l1 = np.zeros((n, k)), h_min.copy()
-        u0, u1 = h_min.copy(), np.full((n, k), top)
-        for _ in range(60):
-            lm = (l0 + l1) / 2
-            below = f(lm) < 0
-            l1 = np.where(below, lm, l1)
-            l0 = np.where(below, l0, lm)
-            um = (u0 + u1) / 2
-            above = f(um) < 0
-            u0 = np.where(above, um, u0)
-            u1 = np.where(above, u1, um)
-        low = np.where(f(np.zeros((n, k))) < 0, -1.0, l0)
-        high = np.where(f(np.full((n, k), top)) < 0, top + 1.0, u1)
-        lo_out[:, :k] = np.where(hit, low, np.inf)
-        hi_out[:, :k] = np.where(hit, high, -np.inf)
+        a, b, r = obstacles.seg_a, obstacles.seg_b, obstacles.seg_threshold
+        r2 = (r * r)[None, :]
+        lows: list[Array] = []
+        highs: list[Array] = []
+        for end in (a, b):  # the spheres: |w + h·ẑ|² < r²
+            w = base[:, None, :] - end[None, :, :]
+            lo, hi = _quadratic_below_zero(
+                np.ones((n, k)), w[..., 2], np.einsum("nkd,nkd->nk", w, w) - r2
+            )
+            lows.append(lo)
+            highs.append(hi)
+        length = np.linalg.norm(b - a, axis=1)
+        u = (b - a) / np.maximum(length, 1e-12)[:, None]
+        w = base[:, None, :] - a[None, :, :]
+        wu = np.einsum("nkd,kd->nk", w, u)
+        perp_w = w - wu[..., None] * u[None, :, :]
+        perp_z = np.array([0.0, 0.0, 1.0])[None, :] - u[:, 2:3] * u  # k×3
+        lo, hi = _quadratic_below_zero(
+            np.broadcast_to(np.einsum("kd,kd->k", perp_z, perp_z), (n, k)),
+            np.einsum("nkd,kd->nk", perp_w, perp_z),
+            np.einsum("nkd,nkd->nk", perp_w, perp_w) - r2,
+        )
+        # between the end planes: 0 < (w·u + h·u_z) < length
+        uz = np.broadcast_to(u[:, 2], (n, k))
+        flat = np.abs(uz) < 1e-12
+        safe = np.where(flat, 1.0, uz)
+        t0, t1 = -wu / safe, (length[None, :] - wu) / safe
+        slab_lo = np.where(
+            flat, np.where((wu > 0) & (wu < length), -np.inf, np.inf), np.minimum(t0, t1)
+        )
+        slab_hi = np.where(
+            flat, np.where((wu > 0) & (wu < length), np.inf, -np.inf), np.maximum(t0, t1)
+        )
+        lows.append(np.maximum(lo, slab_lo))
+        highs.append(np.minimum(hi, slab_hi))
+        lo_all = np.full((n, k), np.inf)
+        hi_all = np.full((n, k), -np.inf)
+        for lo, hi in zip(lows, highs, strict=True):
+            some = lo < hi
+            lo_all = np.where(some, np.minimum(lo_all, lo), lo_all)
+            hi_all = np.where(some, np.maximum(hi_all, hi), hi_all)
+        lo_out[:, :k] = lo_all
+        hi_out[:, :k] = hi_all
     if obstacles.n_box and n:
         blo, bhi = obstacles.box_lo, obstacles.box_hi
         over = np.all(
@@ -526,7 +544,7 @@ def apex_heights(
         pushed = np.max(np.where(inside, hi, -np.inf), axis=1) + _SLACK_M
         h = np.where(inside.any(axis=1), pushed, h)
     others = ~obstacles.ignored_when_touching[own]
-    climb_blocked = np.any(others & (lo < h[:, None]) & (hi > 0.0), axis=1)
+    climb_blocked = np.any(others & (lo < h[:, None]) & (hi > 0.0) & (lo < hi), axis=1)
     out: Array = np.where(climb_blocked | (h > top), np.nan, h)
     return out
 
@@ -839,20 +857,21 @@ def build_lattice(
     del m_src_all, m_dst_all, kept_src, kept_dst
 
     # ---- apex ↔ air and apex ↔ apex (flying, checked against everything) ----
-    f_src: list[int] = []
-    f_dst: list[int] = []
-    for k in range(n_apex):
-        node = apex_first + k
-        d = np.linalg.norm(air_pos - apex_pos[k], axis=1)
-        cand = np.flatnonzero(air_free & (d <= radius + 1e-9) & (d > 1e-9))
-        f_src.extend([node] * len(cand))
-        f_dst.extend(cand.tolist())
-        d2 = np.linalg.norm(apex_pos[k + 1 :] - apex_pos[k], axis=1)
-        near_apex = apex_first + k + 1 + np.flatnonzero((d2 <= radius + 1e-9) & (d2 > 1e-9))
-        f_src.extend([node] * len(near_apex))
-        f_dst.extend(near_apex.tolist())
-    f_src_a = np.array(f_src, dtype=np.int64)
-    f_dst_a = np.array(f_dst, dtype=np.int64)
+    f_src: list[IntArray] = []
+    f_dst: list[IntArray] = []
+    for c0 in range(0, n_apex, 64):
+        block = apex_pos[c0 : c0 + 64]
+        d = np.linalg.norm(block[:, None, :] - air_pos[None, :, :], axis=2)
+        bi, ai = np.nonzero(air_free[None, :] & (d <= radius + 1e-9) & (d > 1e-9))
+        f_src.append(apex_first + c0 + bi)
+        f_dst.append(ai)
+    if n_apex:
+        d2 = np.linalg.norm(apex_pos[:, None, :] - apex_pos[None, :, :], axis=2)
+        i, j = np.nonzero(np.triu((d2 <= radius + 1e-9) & (d2 > 1e-9), k=1))
+        f_src.append(apex_first + i)
+        f_dst.append(apex_first + j)
+    f_src_a = np.concatenate([np.zeros(0, dtype=np.int64), *f_src]).astype(np.int64)
+    f_dst_a = np.concatenate([np.zeros(0, dtype=np.int64), *f_dst]).astype(np.int64)
     if f_src_a.size:
         ok = obstacles.segments_free(pos[f_src_a], pos[f_dst_a])
         if p.cruise_height_m > 0:
@@ -864,22 +883,24 @@ def build_lattice(
 
     # ---- transitions: air ↔ pipe / ground, inside the cone (Eq. 23) ----
     tan_beta = math.tan(math.radians(p.beta_deg))
-    t_src: list[int] = []
-    t_dst: list[int] = []
-    for si in range(n_special):
-        node = n_air + si
-        if not free[node]:
-            continue
+    t_src: list[IntArray] = []
+    t_dst: list[IntArray] = []
+    usable = np.flatnonzero(free[n_air : n_air + n_special])
+    for c0 in range(0, usable.size, 64):
+        si = usable[c0 : c0 + 64]
         v = special_pos[si]
-        d = np.linalg.norm(air_pos - v, axis=1)
-        horiz = np.linalg.norm(air_pos[:, :2] - v[:2], axis=1)
-        cand = np.flatnonzero(
-            air_free & (d <= radius + 1e-9) & (air_pos[:, 2] > v[2] + horiz / tan_beta)
+        d = np.linalg.norm(air_pos[None, :, :] - v[:, None, :], axis=2)
+        horiz = np.linalg.norm(air_pos[None, :, :2] - v[:, None, :2], axis=2)
+        bi, ai = np.nonzero(
+            air_free[None, :]
+            & (d <= radius + 1e-9)
+            & (air_pos[None, :, 2] > v[:, None, 2] + horiz / tan_beta)
+            & (air_pos[None, :, 2] >= v[:, None, 2] + p.min_climb_m - 1e-9)
         )
-        t_src.extend([node] * len(cand))
-        t_dst.extend(cand.tolist())
-    t_src_a = np.array(t_src, dtype=np.int64)
-    t_dst_a = np.array(t_dst, dtype=np.int64)
+        t_src.append(n_air + si[bi])
+        t_dst.append(ai)
+    t_src_a = np.concatenate([np.zeros(0, dtype=np.int64), *t_src]).astype(np.int64)
+    t_dst_a = np.concatenate([np.zeros(0, dtype=np.int64), *t_dst]).astype(np.int64)
     if t_src_a.size:
         ok = obstacles.segments_free(pos[t_src_a], pos[t_dst_a], array_of[t_src_a])
         t_src_a, t_dst_a = t_src_a[ok], t_dst_a[ok]

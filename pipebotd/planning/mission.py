@@ -260,6 +260,7 @@ def plan_mission(
     compare_never_rolling: bool = True,
     revisit: bool = True,
     exact_pass: bool = True,
+    smoothing_rounds: int = 16,
 ) -> Plan:
     """Plan home → every inspection point (in the scenario's order) → home.
 
@@ -268,6 +269,7 @@ def plan_mission(
     exact pass over the nodes it explored, then smoothing), seeded by ``seed``.
     ``max_iterations`` overrides ``scenario.planner.max_iterations`` (per sub-path);
     ``revisit=False`` and ``exact_pass=False`` give the plain RRT* (for comparison).
+    ``smoothing_rounds`` bounds the any-angle pulling of each flight (§IV-D).
     ``compare_never_rolling`` also plans the mission without rolling branches
     (``Plan.energy_never_rolling_j``, the saving of Fig. 24).
     Waypoints are centre-of-mass positions (see the module docstring):
@@ -300,7 +302,13 @@ def plan_mission(
         budget = max_iterations or scenario.planner.max_iterations
         rng = np.random.default_rng(seed)
         run = run_pphr(
-            lattice, [(leg.source, leg.goal) for leg in legs], rng, budget, t0, revisit=revisit
+            lattice,
+            [(leg.source, leg.goal) for leg in legs],
+            rng,
+            budget,
+            t0,
+            revisit=revisit,
+            connect_steps=64 if revisit else 0,
         )
         iterations = sum(t.iterations for t in run.trees)
         for leg, tree in zip(legs, run.trees, strict=True):
@@ -313,15 +321,27 @@ def plan_mission(
                     point=leg.inspection_point,
                 )
             found = (tree.path(), float(tree.cost[tree.goal]))
-            if exact_pass:  # the optimum over the nodes the tree explored
-                better = exact_path(lattice, leg.source, leg.goal, node_mask=tree.explored())
+            if exact_pass:  # the optimum over the nodes the tree explored and their neighbours
+                explored = tree.explored()
+                ring = lattice.dst[
+                    np.concatenate(
+                        [
+                            np.arange(lattice.indptr[u], lattice.indptr[u + 1])
+                            for u in np.flatnonzero(explored)
+                        ]
+                    )
+                ]
+                explored[ring] = True
+                better = exact_path(lattice, leg.source, leg.goal, node_mask=explored)
                 if better is not None and better[1] < found[1]:
                     found = better
             solved.append(_Solved(found[0], found[1]))
         first_feasible = run.first_feasible_s
     segments: list[Segment] = []
     lattice_cost = 0.0
-    routes = smooth_routes(lattice, [route_from_nodes(lattice, s.path) for s in solved])
+    routes = smooth_routes(
+        lattice, [route_from_nodes(lattice, s.path) for s in solved], smoothing_rounds
+    )
     for leg, s, route in zip(legs, solved, routes, strict=True):
         lattice_cost += s.lattice_cost
         segments.extend(leg_segments(lattice, route, leg))

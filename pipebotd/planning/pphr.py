@@ -17,6 +17,7 @@ a branch is never checked twice.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,6 +49,9 @@ class RrtStarTree:
     """Probability of drawing the sub-path's goal itself (classic RRT goal bias)."""
     revisit: bool = True
     """Revisit nodes drawn again; False gives the plain RRT* (for comparison)."""
+    connect_steps: int = 0
+    """When the goal is drawn, extend towards it up to this many branches in a row (the
+    RRT-Connect heuristic: a first feasible path in far fewer iterations); 0: one branch."""
     iterations: int = 0
     first_feasible_iteration: int | None = None
     cost: Array = field(init=False)
@@ -115,6 +119,9 @@ class RrtStarTree:
         lat = self.lattice
         self.iterations += 1
         sample = self._sample()
+        if sample == self.goal and not self.reached and self.connect_steps:
+            self._connect()
+            return
         if self.in_tree[sample]:
             if not self.revisit:
                 return
@@ -153,6 +160,36 @@ class RrtStarTree:
         if self.first_feasible_iteration is None and self.in_tree[self.goal]:
             self.first_feasible_iteration = self.iterations
 
+    def _connect(self) -> None:
+        """Greedy extension towards the goal: steer, add with the best parent, repeat."""
+        lat = self.lattice
+        target = lat.pos[self.goal]
+        d2 = np.einsum("nd,nd->n", *(2 * [self._tree_pos[: self._n] - target]))
+        u = int(self._tree_nodes[int(np.argmin(d2))])
+        for _ in range(self.connect_steps):
+            nb, _ = lat.neighbours(u)
+            if nb.size == 0:
+                return
+            if np.any(nb == self.goal):
+                v = self.goal
+            else:  # the new neighbour nearest the goal, even uphill (a take-off climbs first)
+                fresh = nb[~self.in_tree[nb]]
+                if fresh.size == 0:
+                    return  # boxed in by the tree itself: the random samples take over
+                gap = lat.pos[fresh] - target
+                v = int(fresh[int(np.argmin(np.einsum("nd,nd->n", gap, gap)))])
+            if not self.in_tree[v]:
+                nbv, wv = lat.neighbours(v)
+                mask = self.in_tree[nbv]
+                via = self.cost[nbv[mask]] + wv[mask]
+                k = int(np.argmin(via))
+                self._add(v, int(nbv[mask][k]), float(via[k]))
+            u = v
+            if v == self.goal:
+                if self.first_feasible_iteration is None:
+                    self.first_feasible_iteration = self.iterations
+                return
+
     def path(self) -> list[int]:
         if not self.reached:
             return []
@@ -183,19 +220,24 @@ def run_pphr(
     t0: float | None = None,
     goal_bias: float = 0.1,
     revisit: bool = True,
+    connect_steps: int = 0,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> PphrRun:
     """Grow one tree per sub-path, one iteration of each in turn.
 
     Interleaving makes the planner anytime at the mission level: the first
     feasible mission exists as soon as every tree has reached its goal.
     """
-    start = time.perf_counter() if t0 is None else t0
+    start = clock() if t0 is None else t0
     lam = sampling_threshold(lattice)
-    trees = [RrtStarTree(lattice, a, b, rng, lam, goal_bias, revisit) for a, b in legs]
+    trees = [
+        RrtStarTree(lattice, a, b, rng, lam, goal_bias, revisit, connect_steps=connect_steps)
+        for a, b in legs
+    ]
     first: float | None = None
     for _ in range(max_iterations):
         for t in trees:
             t.step()
         if first is None and all(t.reached for t in trees):
-            first = time.perf_counter() - start
-    return PphrRun(trees, first, time.perf_counter() - start)
+            first = clock() - start
+    return PphrRun(trees, first, clock() - start)

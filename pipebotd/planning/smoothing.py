@@ -35,8 +35,10 @@ Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 KindArray = npt.NDArray[np.int8]
 
-_PULL = np.array([1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125])
-"""How far towards its neighbours' line a waypoint is tried (largest feasible wins)."""
+_PULL = np.array([1.0, 0.5, 0.2, 0.05])
+"""How far towards its neighbours' line a waypoint is tried."""
+_SLIDE = np.array([0.999, 0.9, 0.5])
+"""How far a take-off's or landing's air end slides towards the cone's edge (Eq. 23)."""
 
 
 @dataclass(frozen=True)
@@ -202,9 +204,6 @@ def _pull(lattice: HybridLattice, flights: list[Route], max_rounds: int) -> list
     local = np.concatenate([np.arange(len(f)) for f in flights])
     size = np.concatenate([np.full(len(f), len(f)) for f in flights])
     interior = (local > 0) & (local < size - 1)
-    n_l = _PULL.size
-    air = np.full(pos.shape[0] * n_l, AIR, dtype=np.int8)
-    none = np.full(pos.shape[0] * n_l, NO_ARRAY, dtype=np.int64)
     cruise = lattice.params.cruise_height_m
     floor = lattice.scenario.workspace_min_e[2] + cruise
     for _ in range(max_rounds):
@@ -221,30 +220,35 @@ def _pull(lattice: HybridLattice, flights: list[Route], max_rounds: int) -> list
                 1.0,
             )
             target = a + t[:, None] * ac
-            cand = w[:, None, :] + _PULL[None, :, None] * (target - w)[:, None, :]  # n×L×3
+            pulls = w[:, None, :] + _PULL[None, :, None] * (target - w)[:, None, :]
+            cand = np.concatenate([pulls, _cone_slides(lattice, whole, pos, k)], axis=1)  # n×L×3
+            n_l = cand.shape[1]
             flat = cand.reshape(-1, 3)
             kk = np.repeat(k, n_l)
             m = kk.size
+            air = np.full(m, AIR, dtype=np.int8)
+            none = np.full(m, NO_ARRAY, dtype=np.int64)
             ok_in = lattice.branches_feasible(
-                pos[kk - 1], whole.kind[kk - 1], whole.array[kk - 1], flat, air[:m], none[:m]
+                pos[kk - 1], whole.kind[kk - 1], whole.array[kk - 1], flat, air, none
             )
             ok_out = lattice.branches_feasible(
-                flat, air[:m], none[:m], pos[kk + 1], whole.kind[kk + 1], whole.array[kk + 1]
+                flat, air, none, pos[kk + 1], whole.kind[kk + 1], whole.array[kk + 1]
             )
             ok = ok_in & ok_out
             if cruise > 0:  # a waypoint never sinks below the cruise height
                 ok &= flat[:, 2] >= floor - 1e-9
             ok = ok.reshape(-1, n_l)
-            sel = np.flatnonzero(ok.any(axis=1))
+            before = np.linalg.norm(w - a, axis=1) + np.linalg.norm(c - w, axis=1)
+            after = np.linalg.norm(cand - a[:, None, :], axis=2) + np.linalg.norm(
+                c[:, None, :] - cand, axis=2
+            )
+            gain = np.where(ok, before[:, None] - after, -np.inf)
+            best = np.argmax(gain, axis=1)
+            g_best = gain[np.arange(k.size), best]
+            sel = np.flatnonzero(g_best > 1e-12)
             if sel.size:
-                new = cand[sel, np.argmax(ok[sel], axis=1)]
-                ks = k[sel]
-                before = np.linalg.norm(w[sel] - a[sel], axis=1) + np.linalg.norm(
-                    c[sel] - w[sel], axis=1
-                )
-                after = np.linalg.norm(new - a[sel], axis=1) + np.linalg.norm(c[sel] - new, axis=1)
-                gained += float(np.sum(before - after))
-                pos[ks] = new
+                pos[k[sel]] = cand[sel, best[sel]]
+                gained += float(np.sum(g_best[sel]))
         if gained < 1e-3:
             break
     out: list[Route] = []
@@ -252,6 +256,33 @@ def _pull(lattice: HybridLattice, flights: list[Route], max_rounds: int) -> list
     for f in flights:
         out.append(Route(pos[start : start + len(f)], f.kind, f.array))
         start += len(f)
+    return out
+
+
+def _cone_slides(lattice: HybridLattice, whole: Route, pos: Array, k: IntArray) -> Array:
+    """For a take-off's or landing's air end: slides at its height towards its other
+    neighbour, up to (just inside) the cone of Eq. 23; others get no move (n×S×3)."""
+    out = np.repeat(pos[k][:, None, :], _SLIDE.size, axis=1)
+    prev_stand = whole.kind[k - 1] != AIR
+    next_stand = whole.kind[k + 1] != AIR
+    trans = prev_stand ^ next_stand
+    if not np.any(trans):
+        return out
+    kt = k[trans]
+    stand = np.where(prev_stand[trans][:, None], pos[kt - 1], pos[kt + 1])
+    other = np.where(prev_stand[trans][:, None], pos[kt + 1], pos[kt - 1])
+    w = pos[kt]
+    d = (other - w)[:, :2]
+    norm = np.linalg.norm(d, axis=1)
+    d = d / np.maximum(norm, 1e-12)[:, None]
+    o = (w - stand)[:, :2]
+    radius = (w[:, 2] - stand[:, 2]) * math.tan(math.radians(lattice.params.beta_deg))
+    od = np.einsum("nd,nd->n", o, d)
+    disc = od * od - np.einsum("nd,nd->n", o, o) + radius * radius
+    reach = np.where(disc > 0, -od + np.sqrt(np.maximum(disc, 0.0)), 0.0)
+    reach = np.clip(reach, 0.0, norm)
+    step = reach[:, None, None] * _SLIDE[None, :, None] * d[:, None, :]
+    out[trans, :, :2] = w[:, None, :2] + step
     return out
 
 
