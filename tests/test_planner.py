@@ -605,7 +605,10 @@ def test_landings_and_rolls_keep_clear_of_the_array_ends(paper_exact: Plan) -> N
     for seg in paper_exact.segments:
         if seg.kind in (SegmentKind.LAND, SegmentKind.ROLL) and seg.array is not None:
             arr = next(a for a in paper_exact_arrays() if a.name == seg.array)
-            for w in seg.waypoints_e:
+            # where the base stands: the touchdown and every roll waypoint (a landing's
+            # air end may lean over the end, inside the cone)
+            standing = seg.waypoints_e[-1:] if seg.kind is SegmentKind.LAND else seg.waypoints_e
+            for w in standing:
                 x_p = w[0] - arr.origin_e[0]  # the paper's arrays run East (yaw 0)
                 assert 0.25 - 1e-9 <= x_p <= arr.length_m - 0.25 + 1e-9, (seg.kind, w)
 

@@ -126,7 +126,9 @@ def smooth_routes(lattice: HybridLattice, routes: list[Route], max_rounds: int =
         pieces.append(parts)
     if max_rounds > 0 and flights:
         step = max(0.1, lattice.params.delta_m / 2)
-        flights = _pull(lattice, [_subdivide(f, step) for f in flights], max_rounds)
+        cruise = lattice.params.cruise_height_m
+        floor = lattice.scenario.workspace_min_e[2] + cruise if cruise > 0 else -math.inf
+        flights = _pull(lattice, [_subdivide(f, step, floor) for f in flights], max_rounds)
         flights = [_visibility(lattice, f) for f in flights]
     out: list[Route] = []
     for parts in pieces:
@@ -171,13 +173,15 @@ def _visibility(lattice: HybridLattice, f: Route) -> Route:
     return f.take(out[::-1])
 
 
-def _subdivide(f: Route, step_m: float) -> Route:
-    """Split each air↔air step longer than ``step_m`` (take-offs and landings stay whole)."""
+def _subdivide(f: Route, step_m: float, floor_m: float = -math.inf) -> Route:
+    """Split each air↔air step longer than ``step_m`` (take-offs and landings stay whole,
+    and so do steps that start or end below the cruise height ``floor_m``)."""
     pos: list[Array] = [f.pos[0]]
     kind: list[int] = [int(f.kind[0])]
     for i in range(1, len(f)):
         a, b = f.pos[i - 1], f.pos[i]
-        if f.kind[i - 1] == AIR and f.kind[i] == AIR:
+        high = min(a[2], b[2]) >= floor_m - 1e-9
+        if f.kind[i - 1] == AIR and f.kind[i] == AIR and high:
             n = max(1, math.ceil(float(np.linalg.norm(b - a)) / step_m))
             for t in np.arange(1, n) / n:
                 pos.append(a + t * (b - a))
