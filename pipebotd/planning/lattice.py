@@ -153,13 +153,17 @@ class Obstacles:
         k = self.n_obs
         if m == 0 or k == 0:
             return np.ones(m, dtype=bool)
-        rows = np.repeat(np.arange(m), k)
-        obs = np.tile(np.arange(k), m)
+        # Lipschitz bound: clearance changes no faster than the distance moved, so an
+        # obstacle whose clearances at the two ends sum to more than the segment's length
+        # cannot be reached; only the others get the exact segment test
+        length = np.linalg.norm(p1 - p0, axis=1)
+        near = self.clearance(p0) + self.clearance(p1) <= length[:, None]
         if touching is not None:
-            skip = self.ignored_when_touching[touching[rows], obs]
+            skip = self.ignored_when_touching[touching]
             if also_touching is not None:
-                skip |= self.ignored_when_touching[also_touching[rows], obs]
-            rows, obs = rows[~skip], obs[~skip]
+                skip = skip | self.ignored_when_touching[also_touching]
+            near &= ~skip
+        rows, obs = np.nonzero(near)
         ok = self.pair_free(p0[rows], p1[rows], obs)
         free = np.ones(m, dtype=bool)
         np.logical_and.at(free, rows, ok)

@@ -229,16 +229,19 @@ def _pull(lattice: HybridLattice, flights: list[Route], max_rounds: int) -> list
             n_l = cand.shape[1]
             flat = cand.reshape(-1, 3)
             kk = np.repeat(k, n_l)
-            m = kk.size
-            air = np.full(m, AIR, dtype=np.int8)
-            none = np.full(m, NO_ARRAY, dtype=np.int64)
+            # only candidates that move (non-transition points have no slides)
+            moves = np.flatnonzero(np.any(flat != pos[kk], axis=1))
+            km = kk[moves]
+            air = np.full(km.size, AIR, dtype=np.int8)
+            none = np.full(km.size, NO_ARRAY, dtype=np.int64)
             ok_in = lattice.branches_feasible(
-                pos[kk - 1], whole.kind[kk - 1], whole.array[kk - 1], flat, air, none
+                pos[km - 1], whole.kind[km - 1], whole.array[km - 1], flat[moves], air, none
             )
             ok_out = lattice.branches_feasible(
-                flat, air, none, pos[kk + 1], whole.kind[kk + 1], whole.array[kk + 1]
+                flat[moves], air, none, pos[km + 1], whole.kind[km + 1], whole.array[km + 1]
             )
-            ok = ok_in & ok_out
+            ok = np.zeros(kk.size, dtype=bool)
+            ok[moves] = ok_in & ok_out
             if cruise > 0:  # a waypoint never sinks below the cruise height
                 ok &= flat[:, 2] >= floor - 1e-9
             ok = ok.reshape(-1, n_l)

@@ -167,7 +167,7 @@ def ompl_flights(lat: HybridLattice, plan: Plan, budget_s: float) -> None:
             bounds.setHigh(k, hi[k])
         space.setBounds(bounds)
         length = float(np.linalg.norm(np.diff(np.array(s.waypoints_e), axis=0), axis=1).sum())
-        row = []
+        row: list[tuple[float, float | None]] = []
         for budget in (None, budget_s):
             ss = og.SimpleSetup(space)
             ss.setStateValidityChecker(valid)
@@ -183,8 +183,14 @@ def ompl_flights(lat: HybridLattice, plan: Plan, budget_s: float) -> None:
             ss.setOptimizationObjective(obj)
             ss.setPlanner(og.BITstar(si))
             t = time.process_time()
-            ok = ss.solve(10.0 if budget is None else budget)
-            row.append((time.process_time() - t, ss.getSolutionPath().length() if ok else None))
+            ss.solve(20.0 if budget is None else max(budget, 3 * row[0][0]))
+            spent = time.process_time() - t
+            if not ss.haveExactSolutionPath():
+                row.append((spent, None))
+                continue
+            if budget is not None:
+                ss.simplifySolution()  # OMPL's shortcutting, as its shortest path
+            row.append((spent, ss.getSolutionPath().length()))
         firsts.append(row[0][0])
         ours.append(length)
         theirs.append(row[1][1])
@@ -193,7 +199,8 @@ def ompl_flights(lat: HybridLattice, plan: Plan, budget_s: float) -> None:
     found = [x for x in theirs if x is not None]
     print(
         f"  OMPL BIT* on the {len(ours)} flights between the same apexes: first solution "
-        f"{sum(firsts) * 1e3:.0f} ms CPU in all; after {budget_s:g} s each its paths total "
+        f"{sum(firsts) * 1e3:.0f} ms CPU in all; after ≥ {budget_s:g} s each and "
+        f"simplification its paths total "
         f"{sum(found):.2f} m, ours {sum(ours):.2f} m (ours ÷ OMPL = {sum(ours) / sum(found):.3f})"
         if len(found) == len(ours)
         else f"  OMPL BIT*: {len(ours) - len(found)} flights without a solution"
@@ -274,7 +281,7 @@ def main() -> int:
     ap.add_argument("--scenario", type=Path, action="append", default=None)
     ap.add_argument("--before", type=Path, default=None, metavar="DIR")
     ap.add_argument("--no-ompl", action="store_true")
-    ap.add_argument("--ompl-time", type=float, default=0.5)
+    ap.add_argument("--ompl-time", type=float, default=2.0)
     args = ap.parse_args()
     paths = args.scenario or sorted((ROOT / "config" / "scenarios").glob("*.toml"))
     results = {p.stem: bench_site(p, args) for p in paths}
