@@ -244,12 +244,12 @@ def _pull(lattice: HybridLattice, flights: list[Route], max_rounds: int) -> list
             ok[moves] = ok_in & ok_out
             if cruise > 0:  # a waypoint never sinks below the cruise height
                 ok &= flat[:, 2] >= floor - 1e-9
-            ok = ok.reshape(-1, n_l)
+            ok2 = ok.reshape(-1, n_l)
             before = np.linalg.norm(w - a, axis=1) + np.linalg.norm(c - w, axis=1)
             after = np.linalg.norm(cand - a[:, None, :], axis=2) + np.linalg.norm(
                 c[:, None, :] - cand, axis=2
             )
-            gain = np.where(ok, before[:, None] - after, -np.inf)
+            gain = np.where(ok2, before[:, None] - after, -np.inf)
             best = np.argmax(gain, axis=1)
             g_best = gain[np.arange(k.size), best]
             sel = np.flatnonzero(g_best > 1e-12)
