@@ -140,6 +140,10 @@ class PlannerParams(_Model):
     min_climb_m: Annotated[float, Field(ge=0)] = 0.3
     """A take-off climbs (a landing descends) at least this far straight up from where the
     robot stands, and further when Eq. 22 needs it: clear of the pad and the ground effect."""
+    vertical_transitions: bool = True
+    """Take-offs and landings go straight up and down between the standing point and the
+    apex above it, as the autopilot flies them (PX4 AUTO.TAKEOFF and AUTO.LAND are
+    vertical); False also allows any branch inside the β cone (Eq. 23)."""
     max_connector_m: Positive = 1.0
     """Longest connector between the joined ends of two arrays connected in Γ (Eq. 24)."""
     max_memory_mib: Annotated[float, Field(gt=0)] = 400.0

@@ -9,9 +9,11 @@ Nodes are positions of the robot's reference point (its centre of mass) in {E}:
   the centre of mass sits when the rolling base stands on the pipes;
 - one ground node at home, ``home_e + robot_landed_height_m``;
 - one *apex* air node straight above each standing node: the lowest point, at
-  least ``min_climb_m`` up, that clears Eq. 22 against every obstacle (its own
-  array's pipes included), computed exactly rather than snapped to the δ grid.
-  Take-offs and landings climb to it or to any grid node inside the cone.
+  least ``min_climb_m`` up (and not below the cruise height), that clears Eq. 22
+  against every obstacle (its own array's pipes included), computed exactly
+  rather than snapped to the δ grid. Take-offs and landings climb to it straight
+  up and down, as the autopilot flies them; with ``vertical_transitions = false``
+  also to any grid node inside the cone.
 
 Edges join nodes closer than ``neighbour_radius_m``. An edge exists when it is
 feasible (§IV-C): no point of it comes closer to a pipe axis than
@@ -542,7 +544,8 @@ def apex_heights(
     lo, hi = blocked_heights(obstacles, base, top)
     h = np.asarray(min_climb_m, dtype=float).copy()
     for _ in range(obstacles.n_obs + 1):
-        inside = (lo <= h[:, None]) & (h[:, None] <= hi)
+        # (a height within the slack of an interval's end counts as inside: pushed past it)
+        inside = (lo <= h[:, None]) & (h[:, None] < hi + _SLACK_M)
         if not inside.any():
             break
         pushed = np.max(np.where(inside, hi, -np.inf), axis=1) + _SLACK_M
@@ -890,6 +893,8 @@ def build_lattice(
     t_src: list[IntArray] = []
     t_dst: list[IntArray] = []
     usable = np.flatnonzero(free[n_air : n_air + n_special])
+    if p.vertical_transitions:
+        usable = usable[:0]  # only the vertical climbs to the apexes below
     for c0 in range(0, usable.size, 64):
         si = usable[c0 : c0 + 64]
         v = special_pos[si]

@@ -153,6 +153,8 @@ def _visibility(lattice: HybridLattice, f: Route) -> Route:
         return f
     ii, jj = np.triu_indices(m, k=2)
     keep = ~((f.kind[ii] != AIR) & (f.kind[jj] != AIR))
+    if lattice.params.vertical_transitions:  # the take-off and landing stay vertical
+        keep &= (f.kind[ii] == AIR) & (f.kind[jj] == AIR)
     ii, jj = ii[keep], jj[keep]
     ok = _feasible(lattice, f, ii, jj) if ii.size else np.zeros(0, dtype=bool)
     feasible = np.zeros((m, m), dtype=bool)
@@ -208,6 +210,8 @@ def _pull(lattice: HybridLattice, flights: list[Route], max_rounds: int) -> list
     local = np.concatenate([np.arange(len(f)) for f in flights])
     size = np.concatenate([np.full(len(f), len(f)) for f in flights])
     interior = (local > 0) & (local < size - 1)
+    if lattice.params.vertical_transitions:  # the apexes stay above their standing points
+        interior &= (local > 1) & (local < size - 2)
     cruise = lattice.params.cruise_height_m
     floor = lattice.scenario.workspace_min_e[2] + cruise
     for _ in range(max_rounds):
