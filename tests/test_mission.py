@@ -57,12 +57,13 @@ async def test_whole_mission_on_the_compact_site(tmp_path: Path) -> None:
     assert on_array and {v["array"] for v in on_array} == {"array-1"}
     assert all(abs(v["position_e"][2] - (ARRAY_TOP_Z + REST_ABOVE_TOP)) < 0.03 for v in on_array)
 
-    # Rolled out to IP-1 (x_P 1.5) and back to the take-off point (x_P 0.5).
+    # Rolled out to IP-1 (x_P 1.5) and back to the take-off point at the end of the
+    # standing range (x_P 0.25, planner.end_margin_m).
     base = run.messages("base/state")
     xs = [b["x_p"] for b in base]
     assert max(xs) == pytest.approx(1.5, abs=0.05)
-    assert xs[0] == pytest.approx(0.5, abs=0.1) and xs[-1] == pytest.approx(0.5, abs=0.1)
-    assert m["distance_rolled_m"] == pytest.approx(2.0, abs=0.25)
+    assert xs[0] == pytest.approx(0.25, abs=0.1) and xs[-1] == pytest.approx(0.25, abs=0.1)
+    assert m["distance_rolled_m"] == pytest.approx(2.5, abs=0.25)
 
     # The inspection: deploy, contour and retrieve streamed; the defect marked on the map.
     segments = {t["segment"] for t in run.messages("arm/tcp")}
