@@ -2,7 +2,8 @@
 manager's phases, the runner's message classes and rates, the real Bus and Recorder.
 
 A full ``pipebotd --dry-run`` takes ~100 s; this fixture publishes what the runner
-publishes (``pipebotd.mission.runner``) for the same 13 phases, in a few seconds of log
+publishes (``pipebotd.mission.runner``) for the same phases (the 13 of §V-A and a roll
+before the last take-off), in a few seconds of log
 time per phase, and pipebot-log's info, check, plot and export must read it right.
 """
 
@@ -223,6 +224,12 @@ def _daemon_like(directory: Path) -> Path:
     return path
 
 
+def _paper_phase_count() -> int:
+    """How many phases the real planner's paper plan has (the recording is built from it)."""
+    scenario = load_scenario(ROOT / "config" / "scenarios" / "paper-two-arrays.toml")
+    return len(tm.build_phases(plan_mission(scenario, "exact"), tm.TaskConfig()))
+
+
 @pytest.fixture(scope="module")
 def daemon_like(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _daemon_like(tmp_path_factory.mktemp("daemon-like"))
@@ -231,7 +238,9 @@ def daemon_like(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_info_on_a_daemon_shaped_recording(daemon_like: Path) -> None:
     rep = info(daemon_like)
     assert rep.finished and rep.software == "pipebotd" and rep.scenario == "paper-two-arrays"
-    assert [p.index for p in rep.phases] == list(range(13))
+    n = _paper_phase_count()
+    assert n >= 13
+    assert [p.index for p in rep.phases] == list(range(n))
     assert rep.phases[0].name == "take-off" and rep.phases[-1].name == "land at home"
     assert rep.phases[4].name == "inspect IP-1" and rep.phases[4].duration_s == pytest.approx(4.0)
     # the mission clock starts after bring-up: info says where
@@ -239,7 +248,7 @@ def test_info_on_a_daemon_shaped_recording(daemon_like: Path) -> None:
     assert rep.phases[0].start_s == pytest.approx(SETUP_S, abs=0.05)
     text = "\n".join(rep.lines())
     assert f"clock starts {SETUP_S:.1f} s into the recording" in text
-    assert " 1/13 " in text and "13/13" in text and "drops:     0" in text
+    assert f" 1/{n} " in text and f"{n}/{n}" in text and "drops:     0" in text
     assert "defects (2):" in text and "(plan " in text and "faults:    none" in text
     assert rep.drops_total == 0
 
@@ -256,7 +265,7 @@ def test_plot_on_a_daemon_shaped_recording(daemon_like: Path, tmp_path: Path) ->
     assert set(res.files) == {"path", "pose", "end_effector", "base_path", "loop_lag"}
     assert res.deviation is not None and res.deviation.max_m < 0.01  # it flew its plan
     spans = [p for p in res.figures["pose"].axes[0].patches if p.get_gid()]
-    assert len(spans) == 13
+    assert len(spans) == _paper_phase_count()
     ee = res.figures["end_effector"]
     assert "contour 1.0 mm" in ee.get_suptitle()  # the benchmark move is not in the contour RMS
     titles = [ax.get_title() for ax in res.figures["base_path"].axes]
