@@ -47,3 +47,52 @@ class DeviceEvent:
     kind: str
     detail: str
     severity: Literal["debug", "info", "warning", "error"] = "info"
+
+
+@dataclass(slots=True)
+class _Repeats:
+    last_s: float
+    suppressed: int = 0
+
+
+class EventLimiter:
+    """A device's events at most once per ``interval_s`` per kind; repeats counted.
+
+    Garbage on a line can raise the same event thousands of times a second. The first
+    event of a kind goes out at once; repeats within ``interval_s`` are counted (here
+    and in :attr:`suppressed`), and the next one after the interval carries the count
+    (``… (+N more in 1.0 s)``). The frames themselves are still recorded one by one on
+    the device's ``raw`` topic: only the human-facing events are summarised.
+    """
+
+    def __init__(
+        self,
+        publish: Publish,
+        device: str,
+        interval_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.publish = publish
+        self.device = device
+        self.topic = f"{device}/event"
+        self.interval_s = interval_s
+        self.clock = clock
+        self.suppressed = 0
+        self._kinds: dict[str, _Repeats] = {}
+
+    def __call__(
+        self,
+        kind: str,
+        detail: str,
+        severity: Literal["debug", "info", "warning", "error"] = "info",
+    ) -> None:
+        now = self.clock()
+        rep = self._kinds.get(kind)
+        if rep is not None and now - rep.last_s < self.interval_s:
+            rep.suppressed += 1
+            self.suppressed += 1
+            return
+        if rep is not None and rep.suppressed:
+            detail = f"{detail} (+{rep.suppressed} more in {now - rep.last_s:.1f} s)"
+        self._kinds[kind] = _Repeats(now)
+        self.publish(self.topic, DeviceEvent(self.device, kind, detail, severity))

@@ -66,7 +66,7 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, Literal, TypeVar
 
 from drivers.common.errors import DeviceTimeout, NotConnected
-from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.sink import EventLimiter, Publish, RawFrame, discard
 from drivers.common.transport import SerialLink
 
 R = TypeVar("R")
@@ -214,6 +214,7 @@ class Transactor(Generic[R]):
         self._write = write
         self._connected = connected
         self.publish = publish
+        self._events = EventLimiter(publish, device)
         self.timeout_s = timeout_s
         self.retries = retries
         self.guard_s = guard_s
@@ -461,7 +462,7 @@ class Transactor(Generic[R]):
             self._drained.set()  # _drain looks again at what is left
 
     def _event(self, kind: str, detail: str, severity: Severity) -> None:
-        self.publish(f"{self.device}/event", DeviceEvent(self.device, kind, detail, severity))
+        self._events(kind, detail, severity)
 
 
 class TransactionClient:

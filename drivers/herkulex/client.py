@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
-from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.sink import EventLimiter, Publish, RawFrame, discard
 from drivers.common.transaction import Attempt, ChainArbiter, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.herkulex.codec import (
@@ -169,6 +169,7 @@ class HerkulexBus(TransactionClient):
     ) -> None:
         self.device = device
         self.publish = publish
+        self._events = EventLimiter(publish, device)
         self.joints: dict[str, int] = dict(joints or {})
         self._names = {sid: name for name, sid in self.joints.items()}
         self.models: dict[int, ServoModel] = dict(models or {})
@@ -219,7 +220,7 @@ class HerkulexBus(TransactionClient):
             raise KeyError(f"{self.device}: no joint {name!r}; known {known}") from None
 
     def _event(self, kind: str, detail: str, severity: Severity = "info") -> None:
-        self.publish(f"{self.device}/event", DeviceEvent(self.device, kind, detail, severity))
+        self._events(kind, detail, severity)
 
     def _on_state(self, up: bool) -> None:
         if not up:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
-from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.sink import EventLimiter, Publish, RawFrame, discard
 from drivers.common.transaction import Attempt, SilenceRule, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.leica.codec import (
@@ -135,6 +135,7 @@ class TotalStationClient(TransactionClient):
     ) -> None:
         self.name = name
         self._publish = publish
+        self._events = EventLimiter(publish, name)
         self.poll_hz = poll_hz
         self.use_crc = use_crc
         self.station_e = station_e
@@ -405,4 +406,4 @@ class TotalStationClient(TransactionClient):
         self.txn.fail(NotConnected(f"{self.name}: port lost"))
 
     def _event(self, kind: str, detail: str, severity: Severity) -> None:
-        self._publish(f"{self.name}/event", DeviceEvent(self.name, kind, detail, severity))
+        self._events(kind, detail, severity)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
-from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.sink import EventLimiter, Publish, RawFrame, discard
 from drivers.common.transaction import Attempt, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.microservo.codec import (
@@ -186,6 +186,7 @@ class MicroServoBus(TransactionClient):
         self.probe_addr = probe_addr
         """The inspection probe's board (``[microservo] probe_id``)."""
         self.publish = publish
+        self._events = EventLimiter(publish, device)
         self.joints: dict[str, int] = dict(joints or {})
         self._names = {a: n for n, a in self.joints.items()}
         self.kinds: dict[int, JointKind] = {}
@@ -238,7 +239,7 @@ class MicroServoBus(TransactionClient):
         return JointKind.LINEAR if self._names.get(addr) == "linear_guide" else JointKind.ROTARY
 
     def _event(self, kind: str, detail: str, severity: Severity = "info") -> None:
-        self.publish(f"{self.device}/event", DeviceEvent(self.device, kind, detail, severity))
+        self._events(kind, detail, severity)
 
     def _raw(self, direction: Literal["tx", "rx"], data: bytes, note: str = "") -> None:
         self.publish(f"{self.device}/raw", RawFrame.of(self.device, direction, data, note))

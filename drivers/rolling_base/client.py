@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from drivers.common.errors import DeviceTimeout, DriverError, LinkError, NotConnected
-from drivers.common.sink import DeviceEvent, Publish, RawFrame, discard
+from drivers.common.sink import EventLimiter, Publish, RawFrame, discard
 from drivers.common.transaction import Attempt, TransactionClient, Transactor
 from drivers.common.transport import SerialLink
 from drivers.rolling_base.codec import (
@@ -141,6 +141,7 @@ class RollingBaseClient(TransactionClient):
     ) -> None:
         self.name = name
         self._publish = publish
+        self._events = EventLimiter(publish, name)
         self.firmware_timeout_ms = round(firmware_timeout_s * 1000)
         self.telemetry_silence_s = telemetry_silence_s
         self.link = SerialLink(
@@ -353,7 +354,7 @@ class RollingBaseClient(TransactionClient):
         self.txn.fail(NotConnected(f"{self.name}: port lost"))
 
     def _event(self, kind: str, detail: str, severity: Severity) -> None:
-        self._publish(f"{self.name}/event", DeviceEvent(self.name, kind, detail, severity))
+        self._events(kind, detail, severity)
 
 
 __all__ = [
