@@ -253,6 +253,8 @@ class Daemon:
         self.summary: dict[str, Any] = {}
         self.recording_alarm: str | None = None
         """Why the recording stopped before the run did (None: it is complete)."""
+        self.on_alarm: Callable[[str], object] | None = None
+        """Told of an alarm as it happens (the mission job: sd_notify STATUS=)."""
         self.gc_pauses = GcPauses()
 
     # -- recording ---------------------------------------------------------------
@@ -295,6 +297,8 @@ class Daemon:
         self.bus.publish("recorder/alarm", DaemonStatus(state="recorder_stopped", detail=reason))
         log.error("recording stopped; the mission goes on", reason=reason)
         print(f"pipebotd: RECORDING STOPPED: {reason} (the mission goes on)", file=sys.stderr)
+        if self.on_alarm is not None:
+            self.on_alarm(reason)
 
     # -- background tasks ----------------------------------------------------------
     async def _loop_lag_monitor(self, hz: float = 50.0) -> None:

@@ -3,7 +3,10 @@ stop the mission, and the run says so (console, summary, exit status 3)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -28,7 +31,12 @@ def compact_dry_run_config(tmp_path: Path, recorder: str = "") -> Path:
     return path
 
 
-def dry_run(config: Path, record_dir: Path, summary: Path) -> subprocess.CompletedProcess[str]:
+def dry_run(
+    config: Path, record_dir: Path, summary: Path, notify_socket: Path | None = None
+) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ)
+    if notify_socket is not None:
+        env["NOTIFY_SOCKET"] = str(notify_socket)
     return subprocess.run(
         [
             *(sys.executable, "-m", "pipebotd.cli", "--dry-run", "--config", str(config)),
@@ -38,6 +46,7 @@ def dry_run(config: Path, record_dir: Path, summary: Path) -> subprocess.Complet
         capture_output=True,
         text=True,
         timeout=300,
+        env=env,
     )
 
 
@@ -55,8 +64,17 @@ def test_no_mission_on_a_disk_below_the_guard(tmp_path: Path) -> None:
 
 def test_a_disk_full_mid_mission_ends_the_recording_not_the_mission(tmp_path: Path) -> None:
     cfg = compact_dry_run_config(tmp_path, "min_free_bytes = 0\nchunk_size_bytes = 65536")
-    with small_tmpfs(tmp_path / "small", "1m") as disk:
-        proc = dry_run(cfg, disk, tmp_path / "s.json")
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.setblocking(False)
+    with notify, small_tmpfs(tmp_path / "small", "1m") as disk:
+        proc = dry_run(cfg, disk, tmp_path / "s.json", tmp_path / "notify.sock")
+        said: list[str] = []
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                said.append(notify.recv(65536).decode())
+    statuses = [line for d in said for line in d.splitlines() if line.startswith("STATUS=")]
+    assert any("RECORDING STOPPED (write failed: No space left" in s for s in statuses), statuses
     assert "mission SUCCESS" in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "RECORDING STOPPED: write failed: No space left on device" in proc.stderr

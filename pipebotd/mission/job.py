@@ -37,6 +37,7 @@ async def mission_job(daemon: Daemon) -> int:
     cfg = daemon.config
     m = cfg.mission
     notifier = SdNotifier.from_env()
+    daemon.on_alarm = lambda reason: notifier.status(_with_alarm(daemon, "mission goes on"))
     daemon.status("planning", daemon.scenario.name)
     try:
         plan = await asyncio.to_thread(
@@ -71,7 +72,8 @@ async def mission_job(daemon: Daemon) -> int:
                 console=console,
                 no_operator_s=15.0 if daemon.options.dry_run else None,
                 on_ready=lambda: _ready(daemon, notifier),
-                on_status=notifier.status,
+                on_status=lambda text: notifier.status(_with_alarm(daemon, text)),
+                alarms=lambda: [daemon.recording_alarm] if daemon.recording_alarm else [],
             ),
         )
     except PlanError as exc:
@@ -123,6 +125,13 @@ async def mission_job(daemon: Daemon) -> int:
     if not outcome.success:
         print(f"mission FAILED: {outcome.reason}", file=sys.stderr, flush=True)
     return outcome.exit_code
+
+
+def _with_alarm(daemon: Daemon, text: str) -> str:
+    """STATUS= keeps saying that the recording stopped, whatever the mission says next."""
+    if daemon.recording_alarm is None:
+        return text
+    return f"RECORDING STOPPED ({daemon.recording_alarm}); {text}"
 
 
 def _ready(daemon: Daemon, notifier: SdNotifier) -> None:

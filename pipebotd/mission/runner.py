@@ -177,6 +177,8 @@ class RunnerOptions:
     """Called once the devices are up and the arm is at rest (sd_notify READY=1)."""
     on_status: Callable[[str], object] | None = None
     """Called with the one-line state whenever it changes (sd_notify STATUS=)."""
+    alarms: Callable[[], list[str]] | None = None
+    """The daemon's alarms beside the mission (the recording stopped), for ``status``."""
 
 
 @dataclass
@@ -279,6 +281,7 @@ class MissionRunner:
             fix_quality=fix.quality if fix is not None else "unknown",
             battery_fraction=None if math.isnan(battery) else battery,
             battery_voltage_v=ap.battery.voltage_v if ap.battery is not None else None,
+            alarms=self.opt.alarms() if self.opt.alarms is not None else [],
         )
 
     def describe(self) -> str:

@@ -97,6 +97,8 @@ def format_status(status: OperatorStatus) -> str:
         rows.append(("reason", status.reason))
     if status.arm_out:
         rows.append(("arm", "ARM OUT: away from rest; nothing arms or takes off until it rests"))
+    for alarm in status.alarms:
+        rows.append(("ALARM", alarm))
     if status.elapsed_s is not None:
         m, s = divmod(int(status.elapsed_s), 60)
         rows.append(("elapsed", f"{m}:{s:02d}"))

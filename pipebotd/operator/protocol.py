@@ -69,6 +69,8 @@ class OperatorStatus(Message):
     arm_out: bool = False
     """The arm is away from rest and did not come back: nothing arms or takes off."""
     faults: list[str] = Field(default_factory=list)
+    alarms: list[str] = Field(default_factory=list)
+    """What is wrong beside the mission, which flies on (the recording stopped, …)."""
 
 
 class OperatorRequestRecord(Message):

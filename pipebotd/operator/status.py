@@ -14,6 +14,7 @@ def mission_status(
     fix_quality: str = "unknown",
     battery_fraction: float | None = None,
     battery_voltage_v: float | None = None,
+    alarms: list[str] | None = None,
 ) -> OperatorStatus:
     p = progress(state)
     return OperatorStatus(
@@ -32,4 +33,5 @@ def mission_status(
         airborne=state.facts.airborne,
         arm_out=state.facts.arm_out,
         faults=list(state.faults),
+        alarms=list(alarms or []),
     )
