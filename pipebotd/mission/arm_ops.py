@@ -10,8 +10,9 @@ controllers are pure, this module only glues them to the chains.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
-from collections.abc import Coroutine, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -101,8 +102,8 @@ class ArmIo:
     async def torque_on(self) -> None:
         hx = [self.herkulex.joint_id(n) for n in HERKULEX_JOINTS]
         ms = [self.micro.joint_addr(n) for n in MICRO_JOINTS]
-        await self._timed(self.herkulex.torque(hx, "on"), "herkulex", len(hx))
-        await self._timed(self.micro.torque(ms, "on"), "microservo", len(ms))
+        await self._timed(lambda: self.herkulex.torque(hx, "on"), "herkulex", len(hx))
+        await self._timed(lambda: self.micro.torque(ms, "on"), "microservo", len(ms))
 
     async def first_reading(self, timeout_s: float) -> ArmReading:
         """Bring-up: torque on and a first reading, a chain silent at start-up given up to
@@ -124,19 +125,23 @@ class ArmIo:
     async def recover(self) -> None:
         """Clear latched servo errors (an overload turns a HerkuleX's torque off) and torque on."""
         for n in HERKULEX_JOINTS:
-            await self._timed(self.herkulex.clear_errors(self.herkulex.joint_id(n)), "herkulex", 1)
+            sid = self.herkulex.joint_id(n)
+            await self._timed(functools.partial(self.herkulex.clear_errors, sid), "herkulex", 1)
         for n in MICRO_JOINTS:
-            await self._timed(self.micro.clear_faults(self.micro.joint_addr(n)), "microservo", 1)
+            addr = self.micro.joint_addr(n)
+            await self._timed(functools.partial(self.micro.clear_faults, addr), "microservo", 1)
         await self.torque_on()
 
-    async def _timed(self, coro: Coroutine[Any, Any, T], chain: str, requests: int) -> T:
+    async def _timed(
+        self, request: Callable[[], Coroutine[Any, Any, T]], chain: str, requests: int
+    ) -> T:
         """A call queueing ``requests`` on one chain, under the deadline derived from them;
         every failure an ArmError naming the chain. A driver timeout here means the chain is
         silent by the engine's rule: a single late or lost reply was retried inside."""
         deadline = self.deadline_s(chain, requests)
         try:
             async with asyncio.timeout(deadline):
-                return await coro
+                return await request()  # made here: a call cancelled before it runs leaves none
         except DriverError as exc:  # DeviceTimeout included: a TimeoutError, but the driver's
             raise ArmError(f"{chain} chain: {exc}") from exc
         except TimeoutError as exc:
@@ -152,8 +157,10 @@ class ArmIo:
         """All six joints (both chains in parallel), with one HerkuleX status per call."""
         n_hx, n_ms = self.HERKULEX_PER_READ, self.MICRO_PER_READ
         results = await asyncio.gather(
-            self._timed(self.herkulex.read_joint_positions(HERKULEX_JOINTS), "herkulex", n_hx),
-            self._timed(self.micro.read_joint_states(MICRO_JOINTS), "microservo", n_ms),
+            self._timed(
+                lambda: self.herkulex.read_joint_positions(HERKULEX_JOINTS), "herkulex", n_hx
+            ),
+            self._timed(lambda: self.micro.read_joint_states(MICRO_JOINTS), "microservo", n_ms),
             return_exceptions=True,
         )
         self._first_error(results)
@@ -181,12 +188,12 @@ class ArmIo:
         g = goals.as_dict()
         results = await asyncio.gather(
             self._timed(
-                self.herkulex.move_joints({n: g[n] for n in HERKULEX_JOINTS}, playtime_s),
+                lambda: self.herkulex.move_joints({n: g[n] for n in HERKULEX_JOINTS}, playtime_s),
                 "herkulex",
                 1,
             ),
             self._timed(
-                self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s),
+                lambda: self.micro.move_joints({n: g[n] for n in MICRO_JOINTS}, playtime_s),
                 "microservo",
                 1,
             ),
