@@ -128,15 +128,11 @@ class MissionRun:
 Script = Callable[[Daemon, Subscription, HilControl], Awaitable[None]]
 
 
-async def run_mission(
-    cfg: PipebotConfig,
-    ports: dict[str, str],
-    control: HilControl,
-    tmp_path: Path,
-    script: Script | None = None,
-    timeout_s: float = 150.0,
-) -> MissionRun:
-    """Fly the configured mission; ``script`` runs beside it with a feed of mission events."""
+def dry_run_daemon(
+    cfg: PipebotConfig, ports: dict[str, str], tmp_path: Path
+) -> tuple[Daemon, Subscription]:
+    """The daemon against the HIL's ports, recording under ``tmp_path/rec``, and a feed of its
+    mission topics (subscribed before it runs, so nothing is missed)."""
     scenario_path = ROOT / cfg.mission.scenario
     daemon = Daemon(
         cfg,
@@ -146,7 +142,19 @@ async def run_mission(
         ),
         scenario_path,
     )
-    feed = daemon.bus.subscribe("mission/*", maxsize=10_000, name="test-script")
+    return daemon, daemon.bus.subscribe("mission/*", maxsize=10_000, name="test-script")
+
+
+async def run_mission(
+    cfg: PipebotConfig,
+    ports: dict[str, str],
+    control: HilControl,
+    tmp_path: Path,
+    script: Script | None = None,
+    timeout_s: float = 150.0,
+) -> MissionRun:
+    """Fly the configured mission; ``script`` runs beside it with a feed of mission events."""
+    daemon, feed = dry_run_daemon(cfg, ports, tmp_path)
     async with asyncio.timeout(timeout_s):
         run = asyncio.create_task(daemon.run(), name="daemon")
         helper = (

@@ -18,9 +18,8 @@ from typing import Any
 
 import pytest
 
-from pipebotd.app import Daemon, RunOptions
+from pipebotd.app import Daemon
 from pipebotd.bus import Subscription
-from pipebotd.config import load_scenario
 from pipebotd.config.models import ArmControl, PipebotConfig
 from pipebotd.control.arm import ArmJoints
 from pipebotd.hil.launcher import HilControl
@@ -28,9 +27,9 @@ from pipebotd.mission.arm_recovery import at_rest
 from pipebotd.operator import ctl
 from tests.conftest import ROOT
 from tests.mission_rig import (
-    COMPACT_CONFIG,
     MissionRun,
     compact_config,
+    dry_run_daemon,
     hil_process,
     run_mission,
     wait_phase,
@@ -191,16 +190,7 @@ async def _run_and_stop(
 ) -> tuple[MissionRun, float]:
     """Run the daemon until ``when(daemon, feed)`` returns, then stop it as SIGTERM does
     (the signal handler cancels the main task); the time the stop took."""
-    scenario_path = ROOT / cfg.mission.scenario
-    daemon = Daemon(
-        cfg,
-        load_scenario(scenario_path),
-        RunOptions(
-            config_path=COMPACT_CONFIG, dry_run=True, hil_ports=ports, record_dir=tmp_path / "rec"
-        ),
-        scenario_path,
-    )
-    feed = daemon.bus.subscribe("mission/*", maxsize=10_000, name="test-script")
+    daemon, feed = dry_run_daemon(cfg, ports, tmp_path)
     async with asyncio.timeout(150):
         run = asyncio.create_task(daemon.run(), name="daemon")
         try:
