@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -669,6 +670,36 @@ def test_arm_fault_abort_returns_home_and_lands() -> None:
     assert t.state.facts.on_array is None
     (fin,) = finishes(t.actions)
     assert fin == Finish(Outcome.FAILURE, "returned home: arm fault: arm collision")
+
+
+def test_the_return_flight_climbs_to_the_cruise_height_before_it_descends_home() -> None:
+    """The plan's last approach ends low over home: the return goes over it at cruise height.
+
+    A straight line from an array's take-off point down to that approach can clip the
+    array's edge (it did, in the compact scenario's low-battery return).
+    """
+    plan = inspection_plan(2)
+    *rest, fly_home, land_home = plan.segments
+    low = (0.0, 0.0, 1.0)
+    plan = plan.model_copy(
+        update={
+            "segments": [
+                *rest,
+                fly_home.model_copy(update={"waypoints_e": [fly_home.waypoints_e[0], low]}),
+                land_home.model_copy(update={"waypoints_e": [low, (0.0, 0.0, 0.0)]}),
+            ]
+        }
+    )
+    cfg = TaskConfig()
+    t = Trace(tm.initial_state(tm.build_phases(plan, cfg), cfg))
+    t.run(t.feed(Start()), until=started_phase(3))
+    t.run(t.feed(OperatorReturnHome()))
+    returned = [a.phase for a in t.actions if isinstance(a, StartPhase) and a.phase.return_home]
+    fly = returned[1]
+    assert fly.segment.waypoints_e == [(0.0, 0.0, 4.0), low]  # over home at cruise height
+    # its timeout covers the longest dog-leg: from the farthest planned point across, then down
+    assert fly.timeout_s >= (math.hypot(17.2, 3.0) + 3.0) / cfg.cruise_speed_m_s
+    assert t.state.mode is Mode.ABORTED and t.state.facts.on_array is None
 
 
 @pytest.mark.parametrize("phase", [0, 1, 3, 4, 6, 8, 11])

@@ -630,7 +630,12 @@ class MissionRunner:
         est = self._require_estimate()
         wps = phase.segment.waypoints_e
         pts = [est.position_e, *wps[1:]]
-        if phase.return_home or len(pts) < 2 or math.dist(est.position_e, wps[0]) > FLY_REJOIN_M:
+        if phase.return_home and wps:
+            # Straight up to the return height first, then level (PX4's RTL shape): a
+            # diagonal from an array's take-off point towards home can clip the array.
+            x, y, z = est.position_e
+            pts = [est.position_e, (x, y, max(z, wps[0][2])), *wps]
+        elif len(pts) < 2 or math.dist(est.position_e, wps[0]) > FLY_REJOIN_M:
             # Away from the segment's start (a take-off held low by a failsafe, say): go
             # there first rather than cut the corner below the planned path.
             pts = [est.position_e, *wps]

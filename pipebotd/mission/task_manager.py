@@ -53,8 +53,10 @@ The runner's contract (what the async runner does with each action):
   (resumable: from wherever the vehicle is), answer ``PhaseDone(phase.index,
   epoch)`` or ``PhaseFailed(phase.index, epoch, reason)``. Return-home phases
   (``phase.return_home``) have indices from ``len(phases)`` on; their take-off
-  has no waypoint (straight up to the take-off altitude), their fly segment one
-  (above home).
+  has no waypoint (straight up to the take-off altitude); their fly segment ends
+  above home, after a point at the return height over home when that is higher:
+  the runner climbs straight up to the first point's height, flies level to it,
+  then on (PX4's RTL shape).
 - ``Arm/Disarm/RetractArm/LandNow(epoch)``: do it, answer ``CommandDone(command,
   epoch)`` or ``CommandFailed(command, epoch, reason)``.
 - ``SetTimer(epoch, timeout_s, …)``: (re)arm the one timer, send
@@ -928,6 +930,9 @@ def _begin_abort(
     return _enter_step(state, (*pre, *stop))
 
 
+_RETURN_HEIGHT_KINDS = (SegmentKind.FLY, SegmentKind.TAKEOFF)
+
+
 def _return_phases(state: MissionState) -> tuple[Phase, ...]:
     first = state.phases[0].segment
     home = first.waypoints_e[0]
@@ -955,16 +960,38 @@ def _return_phases(state: MissionState) -> tuple[Phase, ...]:
             return_home=True,
         )
 
-    # The return flight goes straight to the point above home at the mission's
-    # last cruise height; the runner flies it from wherever the vehicle is.
-    span = max((math.dist(a, above_home) for p in flies for a in p.segment.waypoints_e), default=0)
+    # The return flight is PX4's RTL shape, not a straight line (a straight descent
+    # from an array's take-off point towards home can clip the array's edge): the
+    # runner climbs from wherever the vehicle is to the return height, flies level to
+    # above home, then descends to the mission's last point above home. The return
+    # height is the highest point of the planned flights and take-offs, which the
+    # planner chose clear of every array.
+    return_z = max(
+        (
+            w[2]
+            for p in state.phases
+            if p.kind in _RETURN_HEIGHT_KINDS
+            for w in p.segment.waypoints_e
+        ),
+        default=above_home[2],
+    )
+    return_z = max(return_z, above_home[2])
+    over_home = (above_home[0], above_home[1], return_z)
+    span = max(
+        (
+            abs(return_z - a[2]) + math.dist(a[:2], above_home[:2]) + (return_z - above_home[2])
+            for p in flies
+            for a in p.segment.waypoints_e
+        ),
+        default=0,
+    )
     return (
         phase(0, SegmentKind.TAKEOFF, "return: take-off", [], cfg.phase_timeout_s),
         phase(
             1,
             SegmentKind.FLY,
             "return: go home",
-            [above_home],
+            [over_home, above_home] if over_home != above_home else [above_home],
             _timeout_s(SegmentKind.FLY, span, cfg),
         ),
         phase(2, SegmentKind.LAND, "return: land at home", [home], cfg.phase_timeout_s),
