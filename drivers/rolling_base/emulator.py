@@ -7,8 +7,10 @@ servo (71 rpm on Ø48 mm rollers, v_max ≈ 0.178 m/s) with a finite acceleratio
 steering HerkuleX DRS-0402 behind the bar-lever (±30°) with a finite slew rate.
 
 While the vehicle rests on an array the base moves it with the tricycle model
-(Eq. 1–3) in that array's frame {P_i}; it stops at the array's ends (and says so);
-in the air the rollers spin freely and move nothing. The world reaches it through
+(Eq. 1–3) in that array's frame {P_i}; it stops at the array's ends (and says so),
+except at an end joined to another array in Γ, where it rolls on over the connector
+onto the next array (``pipebotd.hil.surfaces``); in the air the rollers spin freely
+and move nothing. The world reaches it through
 :class:`RollingWorld`, which ``pipebotd.hil.world.World`` satisfies.
 
 Protocol details the spec settles and the board follows: a board→host type (ACK, PONG,
@@ -64,23 +66,27 @@ BOARD_TYPES = frozenset(
 """The host→board message types; anything else sent to the board is UNKNOWN_TYPE."""
 
 
-class ArraySpecView(Protocol):
+class SurfaceView(Protocol):
+    """What the base needs of a strip it rolls on (an array's top, or a Γ connector):
+    its frame (x along from its start, y across, z up), its length, and what joins it."""
+
+    @property
+    def yaw_rad(self) -> float: ...
+
     @property
     def length_m(self) -> float: ...
 
-
-class ArrayView(Protocol):
-    """What the base needs of one pipe array: its frame {P_i} and its length."""
+    @property
+    def links(self) -> tuple[int | None, int | None]:
+        """The surfaces joined at x = 0 and x = length (None: an end it stops at)."""
+        ...
 
     @property
-    def spec(self) -> ArraySpecView: ...
+    def array_index(self) -> int | None: ...
 
-    @property
-    def rotation_e_p(self) -> npt.NDArray[np.float64]: ...
+    def to_p(self, p_e: Vec) -> Vec: ...
 
-    def to_p(self, p_e: Vec | list[float]) -> Vec: ...
-
-    def to_e(self, p_p: Vec | list[float]) -> Vec: ...
+    def to_e(self, p_p: Vec) -> Vec: ...
 
     def top_height_at(self, x_p: float) -> float: ...
 
@@ -90,12 +96,11 @@ class VehicleView(Protocol):
     velocity_e: Vec
     rpy_rad: Vec
     at_array_end: bool
+    array_index: int | None
+    surface_index: int | None
 
     @property
     def contact(self) -> str: ...
-
-    @property
-    def array_index(self) -> int | None: ...
 
 
 class RollingWorld(Protocol):
@@ -103,7 +108,9 @@ class RollingWorld(Protocol):
     def vehicle(self) -> VehicleView: ...
 
     @property
-    def arrays(self) -> Sequence[ArrayView]: ...
+    def surfaces(self) -> Sequence[SurfaceView]:
+        """The arrays' tops (index i for array i), then the connectors."""
+        ...
 
 
 @dataclass
@@ -321,18 +328,23 @@ class RollingBaseEmulator(ByteEmulator):
         dg = math.radians(m.steering_slew_deg_s) * dt_s
         self.steering_rad += max(-dg, min(dg, self.steering_cmd_rad - self.steering_rad))
         veh = world.vehicle
-        if veh.contact != "array" or veh.array_index is None:
+        index = veh.surface_index
+        if index is None or world.surfaces[index].array_index != veh.array_index:
+            index = veh.array_index  # placed on an array by hand (a test, a fault switch)
+        if veh.contact != "array" or index is None:
             return  # in the air (or on the ground) the rollers move nothing
-        arr = world.arrays[veh.array_index]
-        p = arr.to_p(veh.position_e)
-        array_yaw = math.atan2(arr.rotation_e_p[1, 0], arr.rotation_e_p[0, 0])
-        psi = float(veh.rpy_rad[2]) - array_yaw
+        surf = world.surfaces[index]
+        p = surf.to_p(veh.position_e)
+        psi = float(veh.rpy_rad[2]) - surf.yaw_rad
         v = self.roller_speed_m_s
         g = self.steering_rad
         psi_new = psi + v / m.roller_separation_m * math.tan(g) * dt_s  # Eq. 1
         x_new = p[0] + math.cos(g) * math.cos(psi) * v * dt_s  # Eq. 2
         y_new = p[1] + math.cos(g) * math.sin(psi) * v * dt_s  # Eq. 3
-        lo, hi = m.end_margin_m, arr.spec.length_m - m.end_margin_m
+        # A joined end (Γ) is rolled over; at any other end the base stops short of it.
+        start_joined, end_joined = (link is not None for link in surf.links)
+        lo = -math.inf if start_joined else m.end_margin_m
+        hi = math.inf if end_joined else surf.length_m - m.end_margin_m
         p0 = float(p[0])
         at_end = False
         if x_new < lo and x_new < p0:
@@ -342,14 +354,21 @@ class RollingBaseEmulator(ByteEmulator):
         if at_end:
             # the base cannot roll past the end: it stops there, heading and all
             y_new, psi_new = float(p[1]), psi
-        z_offset = float(veh.position_e[2]) - arr.top_height_at(p0)
-        new_p = np.array([x_new, y_new, 0.0])
-        new_e = arr.to_e(new_p)
-        new_e[2] = arr.top_height_at(x_new) + z_offset
+        z_offset = float(veh.position_e[2]) - surf.top_height_at(p0)
+        new_e = surf.to_e(np.array([x_new, y_new, 0.0]))
+        new_e[2] = surf.top_height_at(x_new) + z_offset
+        heading = psi_new + surf.yaw_rad
+        link = surf.links[1] if x_new > surf.length_m else surf.links[0] if x_new < 0 else None
+        if link is not None:
+            # over the joint, onto the next surface: same place, same heading, its frame
+            surf = world.surfaces[link]
+            new_e[2] = surf.top_height_at(float(surf.to_p(new_e)[0])) + z_offset
+            veh.surface_index = link
+            veh.array_index = surf.array_index
         veh.velocity_e = (new_e - veh.position_e) / dt_s
         self.moved_m += float(np.linalg.norm(new_e - veh.position_e))
         veh.position_e = new_e
         rpy = np.array(veh.rpy_rad, dtype=float)
-        rpy[2] = math.remainder(psi_new + array_yaw, math.tau)
+        rpy[2] = math.remainder(heading, math.tau)
         veh.rpy_rad = rpy
         veh.at_array_end = at_end

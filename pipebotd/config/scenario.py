@@ -9,12 +9,21 @@ point of the array is ``origin_e + R_z(yaw) @ (x, y, 0)``.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Self
+from typing import Annotated, NamedTuple, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Positive = Annotated[float, Field(gt=0)]
+
+
+class Joint(NamedTuple):
+    """Arrays i and j joined in Γ (Eq. 24): i's far end (at_end_i) or start meets j's."""
+
+    i: int
+    at_end_i: bool
+    j: int
+    at_end_j: bool
 
 
 class _Model(BaseModel):
@@ -64,6 +73,18 @@ class PipeArray(_Model):
     def half_width_m(self) -> float:
         """From the centre-line to the outer surface of the outer pipes, across the array."""
         return (self.n_pipes - 1) / 2 * self.pitch_m() + self.pipe_diameter_m / 2
+
+    def end_top_e(self, at_end: bool) -> tuple[float, float, float]:
+        """The top centre of one end in {E}: the start (x_P = 0) or the far end (x_P =
+        length_m, as the emulated world measures it)."""
+        x = self.length_m if at_end else 0.0
+        yaw = math.radians(self.yaw_deg)
+        ox, oy, oz = self.origin_e
+        return (
+            ox + x * math.cos(yaw),
+            oy + x * math.sin(yaw),
+            oz + x * math.tan(math.radians(self.slope_deg)),
+        )
 
     def footprint_e(self) -> list[tuple[float, float]]:
         """The four corners of the array's horizontal footprint in {E} (x, y)."""
@@ -237,6 +258,31 @@ class Scenario(_Model):
         if self.connection is None:
             return [[int(i == j) for j in range(n)] for i in range(n)]
         return [list(r) for r in self.connection]
+
+    def joints(self) -> list[Joint]:
+        """Each pair joined in Γ, at the ends nearest each other (where the base crosses)."""
+        gamma = self.gamma()
+        out: list[Joint] = []
+        for i, a in enumerate(self.arrays):
+            for j in range(i + 1, len(self.arrays)):
+                if gamma[i][j]:
+                    b = self.arrays[j]
+                    ei, ej = min(
+                        ((ei, ej) for ei in (False, True) for ej in (False, True)),
+                        key=lambda e: math.dist(a.end_top_e(e[0]), b.end_top_e(e[1])),
+                    )
+                    out.append(Joint(i, ei, j, ej))
+        return out
+
+    def joined_ends(self, index: int) -> tuple[bool, bool]:
+        """Whether array ``index``'s start and far end are joined to another array."""
+        ends = [False, False]
+        for jt in self.joints():
+            if jt.i == index:
+                ends[int(jt.at_end_i)] = True
+            if jt.j == index:
+                ends[int(jt.at_end_j)] = True
+        return ends[0], ends[1]
 
     def array(self, name: str) -> PipeArray:
         for a in self.arrays:

@@ -224,6 +224,8 @@ class WaypointFollower:
         self.e_p = 0.0
         self.e_psi = 0.0
         self.array_length_m: float | None = None
+        self.joined_ends: tuple[bool, bool] = (False, False)
+        """Ends (x_P = 0, x_P = length) joined to another array in Γ: no end stop there."""
         self._path: list[Waypoint] = []
         self._index = 0
         self._reverse = False
@@ -246,13 +248,17 @@ class WaypointFollower:
         waypoints: Sequence[Waypoint],
         *,
         array_length_m: float | None = None,
+        joined_ends: tuple[bool, bool] = (False, False),
         start: BasePose | None = None,
     ) -> None:
+        """``joined_ends``: which ends of the array the path may roll over, onto the array
+        joined there (a Γ crossing); the end stop guards the others."""
         if not waypoints:
             raise ValueError("a path needs at least one waypoint")
         self._path = list(waypoints)
         self._index = 0
         self.array_length_m = array_length_m
+        self.joined_ends = joined_ends
         self._prev_wp = (start.x_m, start.y_m) if start is not None else None
         self._reset_integral()
         self.state = FollowerState.TRACKING
@@ -340,9 +346,12 @@ class WaypointFollower:
 
         if self.array_length_m is not None:
             heading_x = math.cos(pose.psi_rad) * v_ref
-            if (pose.x_m >= self.array_length_m - g.end_margin_m and heading_x > 0) or (
-                pose.x_m <= g.end_margin_m and heading_x < 0
-            ):
+            start_joined, end_joined = self.joined_ends
+            if (
+                not end_joined
+                and pose.x_m >= self.array_length_m - g.end_margin_m
+                and heading_x > 0
+            ) or (not start_joined and pose.x_m <= g.end_margin_m and heading_x < 0):
                 return self.stop(StopReason.END_OF_ARRAY)
         return BaseCommand(v_ref, gamma)
 

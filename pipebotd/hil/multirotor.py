@@ -148,14 +148,23 @@ class Hexarotor:
     # ---- contact --------------------------------------------------------------------------
 
     def support_under(self, world: World, p_e: Array) -> tuple[float, int | None]:
-        """Height of the surface under p_e (ground 0 or an array top) and the array's index."""
+        """Height of the surface under p_e (ground 0, an array top or a Γ connector) and
+        that surface's index in ``world.surfaces`` (None: the ground). Where two surfaces
+        meet (a joint), the one the vehicle is on keeps it."""
         best, index = 0.0, None
-        for a in world.arrays:
-            if a.contains_xy(p_e):
-                top = a.top_height_at(float(a.to_p(p_e)[0]))
-                if top > best:
-                    best, index = top, a.index
+        current = world.vehicle.surface_index
+        for i, s in enumerate(world.surfaces):
+            if s.contains_xy(p_e):
+                top = s.top_height_at(float(s.to_p(p_e)[0]))
+                if top > best + 1e-9 or (i == current and top >= best - 1e-9):
+                    best, index = top, i
         return best, index
+
+    def _set_support(self, world: World, index: int | None) -> None:
+        v = world.vehicle
+        v.contact = "ground" if index is None else "array"
+        v.surface_index = index
+        v.array_index = None if index is None else world.surfaces[index].array_index
 
     def _settle_on_support(self, world: World) -> None:
         v = world.vehicle
@@ -163,8 +172,7 @@ class Hexarotor:
             return
         surface, index = self.support_under(world, v.position_e)
         v.position_e[2] = surface + self.p.base_height_m
-        v.contact = "ground" if index is None else "array"
-        v.array_index = index
+        self._set_support(world, index)
 
     # ---- stepping -------------------------------------------------------------------------
 
@@ -191,14 +199,13 @@ class Hexarotor:
         rest_z = surface + self.p.base_height_m
         if v.position_e[2] > rest_z + 0.01:
             v.contact = "air"  # rolled off the edge: it falls
-            v.array_index = None
+            v.array_index = v.surface_index = None
             return
         v.position_e[2] = rest_z
         v.velocity_e[2] = 0.0
         v.rates_rad_s[:] = 0.0
         v.rpy_rad[0] = v.rpy_rad[1] = 0.0
-        v.contact = "ground" if index is None else "array"
-        v.array_index = index
+        self._set_support(world, index)
 
     def _reset_controllers(self) -> None:
         for pid in (*self.vel_pid, *self.rate_pid):
@@ -247,7 +254,7 @@ class Hexarotor:
         rest_z = surface + self.p.base_height_m
         if v.position_e[2] > rest_z:
             v.contact = "air"
-            v.array_index = None
+            v.array_index = v.surface_index = None
             return
         if v.contact == "air":
             self.touchdown_speed_m_s = float(np.linalg.norm(v.velocity_e))
@@ -255,8 +262,7 @@ class Hexarotor:
         v.velocity_e[:] = 0.0  # friction of the rollers and the skid: no sliding on touchdown
         v.rates_rad_s[:] = 0.0
         v.rpy_rad[0] = v.rpy_rad[1] = 0.0
-        v.contact = "ground" if index is None else "array"
-        v.array_index = index
+        self._set_support(world, index)
 
     def _control(
         self, pos: Array, vel: Array, rpy: tuple[float, float, float], rates: Array, h: float

@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipebotd.config.scenario import PipeArray, Scenario
+from pipebotd.hil.surfaces import site_surfaces
 
 Vec = npt.NDArray[np.float64]
 Contact = Literal["air", "ground", "array"]
@@ -113,7 +114,9 @@ class VehicleState:
     rates_rad_s: Vec = field(default_factory=lambda: np.zeros(3))
     contact: Contact = "ground"
     array_index: int | None = None
-    """Which array the vehicle rests on, when contact == "array"."""
+    """Which array the vehicle rests on, when contact == "array" (None on a Γ connector)."""
+    surface_index: int | None = None
+    """Which of ``World.surfaces`` it rests on, when contact == "array"."""
     at_array_end: bool = False
     """Set by the rolling base when it stopped at an end of the array."""
 
@@ -140,6 +143,8 @@ class World:
     def __init__(self, scenario: Scenario, clock: Callable[[], float] = time.monotonic) -> None:
         self.scenario = scenario
         self.arrays = site_geometry(scenario)
+        self.surfaces = site_surfaces(scenario, self.arrays)
+        """The arrays' tops (index i for array i), then the Γ connectors."""
         self.vehicle = VehicleState(position_e=np.asarray(scenario.home_e, dtype=float))
         self.joints: dict[str, JointState] = {}
         self.participants: list[Participant] = []
@@ -178,6 +183,7 @@ class World:
             "rpy_rad": v.rpy_rad.tolist(),
             "contact": v.contact,
             "array_index": v.array_index,
+            "surface": None if v.surface_index is None else self.surfaces[v.surface_index].name,
             "at_array_end": v.at_array_end,
             "joints": {
                 k: {"position": j.position, "blocked": j.blocked} for k, j in self.joints.items()
