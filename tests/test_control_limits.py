@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -344,3 +345,23 @@ def test_deploy_and_contour_from_any_base_offset_stay_within_the_limits(
         assert_within_limits(gen)
     assert_guide_moves_lifted(m.deploy)
     assert_guide_moves_lifted(back)
+
+
+@pytest.mark.parametrize("over", [0.0026, math.radians(2.9)])
+def test_a_retract_from_a_joint_read_just_past_its_limit_starts_from_the_limit(
+    over: float,
+) -> None:
+    """The yard dry-run's IP-D1: the elbow read 2.6206 rad against its 2.6180 limit, and the
+    retract failed its own limit check ("internal error", the arm left out)."""
+    upper = KIN.limit("elbow").upper
+    q = replace(REST, elbow=upper + over)
+    frames = rest_frames(CFG, q, LEG_S) or [Keyframe("start", q, 0.0)]
+    back = joint_trajectory(KIN, CFG, frames)
+    assert_within_limits(back)
+    assert back.goals[0].goals.elbow <= upper
+
+
+def test_a_joint_read_far_past_its_limit_is_not_trusted() -> None:
+    q = replace(REST, elbow=KIN.limit("elbow").upper + math.radians(10.0))
+    with pytest.raises(JointLimitError, match="elbow"):
+        joint_trajectory(KIN, CFG, [Keyframe("start", q, 0.0), Keyframe("rest", REST, 2.0)])

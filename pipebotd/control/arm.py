@@ -40,6 +40,11 @@ GUIDE = "linear_guide"
 ALL_JOINTS = (GUIDE, *ARM_JOINTS)
 
 _EPS = 1e-9
+MEASURED_OVER_LIMIT_RAD = math.radians(3.0)
+"""How far past its limit a measured joint may read and still be put back on it: a few
+steps of the HerkuleX's 0.325° resolution."""
+MEASURED_OVER_LIMIT_M = 0.005
+"""The same for the linear guide."""
 
 
 class ArmKinematicsError(ValueError):
@@ -226,6 +231,25 @@ class ArmKinematics:
 
     def limit(self, joint: str) -> JointLimit:
         return self.geometry.limits[joint]
+
+    def into_limits(self, joints: ArmJoints) -> ArmJoints:
+        """``joints`` with each joint measured just past its limit put back on it.
+
+        A servo reads back a little past a limit it was driven to (its resolution, an
+        overshoot, a link pushed by a pipe); a move that starts there must start from the
+        limit rather than fail its own check. Farther past (``MEASURED_OVER_LIMIT_*``) is
+        not a reading to trust: JointLimitError.
+        """
+        out = joints.as_dict()
+        for name, value in out.items():
+            lim = self.geometry.limits.get(name)
+            if lim is None or lim.contains(value):
+                continue
+            tolerance = MEASURED_OVER_LIMIT_M if name == GUIDE else MEASURED_OVER_LIMIT_RAD
+            if not lim.lower - tolerance <= value <= lim.upper + tolerance:
+                raise JointLimitError(name, value, lim.lower, lim.upper)
+            out[name] = min(max(value, lim.lower), lim.upper)
+        return ArmJoints.from_mapping(out)
 
     def check_limits(self, joints: ArmJoints) -> None:
         """Raise JointLimitError for the first joint outside its limit."""

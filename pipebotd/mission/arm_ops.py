@@ -250,7 +250,12 @@ class InspectionMotions:
 def joint_trajectory(
     kin: ArmKinematics, cfg: ArmControl, frames: list[Keyframe]
 ) -> TrajectoryGenerator:
-    """The keyframes streamed at the arm rate, each leg stretched to the joint limits."""
+    """The keyframes streamed at the arm rate, each leg stretched to the joint limits.
+
+    The first keyframe is where the arm is, as measured: a joint read just past its limit
+    starts from the limit (``ArmKinematics.into_limits``)."""
+    first = frames[0]
+    frames = [Keyframe(first.name, kin.into_limits(first.joints), first.duration_s), *frames[1:]]
     return TrajectoryGenerator.joint_space(
         kin,
         JointPath(frames),
