@@ -32,6 +32,7 @@ from pipebotd.config import ConfigError, PipebotConfig, Scenario, load_scenario
 from pipebotd.config.loader import resolve_scenario_path
 from pipebotd.config.models import SerialPort
 from pipebotd.log import TEE, get_logger
+from pipebotd.mission.reach import unreachable_gaps
 from pipebotd.recorder import Recorder, RecorderError
 from pipebotd.scene import site_frames, site_scene
 
@@ -452,6 +453,9 @@ def run_daemon(
         raise ConfigError(problems)
     scenario_path = resolve_scenario_path(config, options.config_path)
     scenario = load_scenario(scenario_path)
+    problems = unreachable_gaps(config, scenario)
+    if problems:
+        raise ConfigError([f"{scenario_path}: {line}" for line in problems])
 
     async def main() -> RunResult:
         daemon = Daemon(config, scenario, options, scenario_path)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from pipebotd.config import ConfigError, PipebotConfig, Scenario
 from pipebotd.config.loader import detect_kind, load_model, resolve_scenario_path
+from pipebotd.mission.reach import unreachable_gaps
 from pipebotd.recorder import RecorderError
 
 DEFAULT_CONFIG = Path("/etc/pipebotd/pipebotd.toml")
@@ -34,11 +35,14 @@ def check_config(files: list[str]) -> int:
                 # A robot config is only as good as the scenario it names.
                 scenario = resolve_scenario_path(model, Path(name))
                 try:
-                    load_model(scenario, Scenario)
+                    site = load_model(scenario, Scenario)
                 except ConfigError as exc:
                     raise ConfigError(
                         [f"{name}: mission.scenario: {line}" for line in exc.problems]
                     ) from None
+                reach = unreachable_gaps(model, site)
+                if reach:
+                    raise ConfigError([f"{name}: mission.scenario: {line}" for line in reach])
         except ConfigError as exc:
             bad = True
             for line in exc.problems:

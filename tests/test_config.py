@@ -126,6 +126,27 @@ def test_bad_config_gives_one_clear_line(
         assert frag in line, (frag, line)
 
 
+def test_a_gap_beyond_the_guide_s_reach_is_refused_before_anything_flies(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Gap 2 of a four-pipe rack is 0.30 m across: the guide reaches ±0.28 m. The yard
+    dry-run found it with the robot on the rack; check-config and the daemon say it first."""
+    site = (ROOT / "config" / "scenarios" / "yard-four-racks.toml").read_text()
+    i = site.index('name = "IP-C"')
+    j = site.index("gap = 1", i)
+    site = site[:j] + "gap = 2" + site[j + len("gap = 1") :]
+    (tmp_path / "site.toml").write_text(site)
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(
+        DRY.replace("config/scenarios/paper-two-arrays.toml", str(tmp_path / "site.toml"))
+    )
+    assert pipebotd_main(["check-config", str(cfg)]) == 2
+    line = capsys.readouterr().err.strip()
+    assert "\n" not in line and "'IP-C': gap 2 of 'rack-C' is +0.300 m along the guide" in line
+    with pytest.raises(ConfigError, match="IP-C"):
+        run_daemon(load_config(cfg), RunOptions(config_path=cfg, dry_run=True, record_dir=tmp_path))
+
+
 def test_missing_file(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     assert pipebotd_main(["check-config", str(tmp_path / "nope.toml")]) == 2
     assert capsys.readouterr().err.strip() == f"{tmp_path / 'nope.toml'}: file not found"
