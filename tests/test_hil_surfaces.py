@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from drivers.autopilot.emulator import Guidance
+from drivers.autopilot.frames import rotation_from_rpy
 from drivers.rolling_base.emulator import RollingBaseEmulator, RollingBaseModel
 from pipebotd.config import load_scenario
 from pipebotd.config.scenario import Scenario
@@ -91,3 +92,26 @@ def test_an_end_joined_to_nothing_still_stops_the_base(yard: Scenario) -> None:
     v = world.vehicle
     assert v.at_array_end and v.array_index == 1
     assert world.arrays[1].to_p(v.position_e)[0] == pytest.approx(3.0 - 0.11, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("heading_deg", "roll_deg", "pitch_deg"), [(0, 0, -6), (180, 0, 6), (90, -6, 0)]
+)
+def test_a_base_on_a_sloped_rack_rests_level_with_its_pipes(
+    yard: Scenario, heading_deg: float, roll_deg: float, pitch_deg: float
+) -> None:
+    """rack-D rises 6° East. Facing uphill the nose is up (pitch < 0 in FLU/ENU); across
+    the slope facing North the left (West) side is the low side (roll < 0). Level, the arm met
+    the pipes 3 cm off at the contour (the yard dry-run's IP-D1 collision)."""
+    world = World(yard)
+    world.add(Hexarotor(world, Guidance()))
+    place(world, 3, 1.5, math.radians(heading_deg))
+    world.step(0.01)
+    v = world.vehicle
+    assert v.contact == "array" and v.array_index == 3
+    assert math.degrees(v.rpy_rad[0]) == pytest.approx(roll_deg, abs=1e-6)
+    assert math.degrees(v.rpy_rad[1]) == pytest.approx(pitch_deg, abs=1e-6)
+    # the base's z axis is the surface's normal
+    r = np.array(rotation_from_rpy(*v.rpy_rad))
+    slope = math.tan(math.radians(6.0))
+    np.testing.assert_allclose(r[:, 2], np.array([-slope, 0.0, 1.0]) / math.hypot(slope, 1.0))

@@ -161,10 +161,29 @@ class Hexarotor:
         return best, index
 
     def _set_support(self, world: World, index: int | None) -> None:
+        """Resting on surface ``index`` (None: the ground), level with it."""
         v = world.vehicle
         v.contact = "ground" if index is None else "array"
         v.surface_index = index
         v.array_index = None if index is None else world.surfaces[index].array_index
+        v.rpy_rad[0], v.rpy_rad[1] = self._attitude_on(world, index, float(v.rpy_rad[2]))
+
+    @staticmethod
+    def _attitude_on(world: World, index: int | None, yaw: float) -> tuple[float, float]:
+        """(roll, pitch) of a base resting on surface ``index`` at heading ``yaw``: its z
+        axis along the surface's normal (a sloped array pitches it, or rolls it when it
+        stands across the slope), so the arm meets the pipes where it would."""
+        if index is None:
+            return 0.0, 0.0
+        surf = world.surfaces[index]
+        if surf.slope == 0.0:
+            return 0.0, 0.0
+        # the normal (-slope, 0, 1) of the surface's frame, in the frame yawed by ``yaw``
+        k = 1.0 / math.hypot(surf.slope, 1.0)
+        rel = yaw - surf.yaw_rad
+        nx, ny, nz = -surf.slope * k * math.cos(rel), surf.slope * k * math.sin(rel), k
+        # body z = (sin θ cos φ, -sin φ, cos θ cos φ) for R = Rz(yaw)·Ry(θ)·Rx(φ)
+        return math.asin(-ny), math.atan2(nx, nz)
 
     def _settle_on_support(self, world: World) -> None:
         v = world.vehicle
@@ -204,7 +223,6 @@ class Hexarotor:
         v.position_e[2] = rest_z
         v.velocity_e[2] = 0.0
         v.rates_rad_s[:] = 0.0
-        v.rpy_rad[0] = v.rpy_rad[1] = 0.0
         self._set_support(world, index)
 
     def _reset_controllers(self) -> None:
@@ -261,7 +279,6 @@ class Hexarotor:
         v.position_e[2] = rest_z
         v.velocity_e[:] = 0.0  # friction of the rollers and the skid: no sliding on touchdown
         v.rates_rad_s[:] = 0.0
-        v.rpy_rad[0] = v.rpy_rad[1] = 0.0
         self._set_support(world, index)
 
     def _control(
