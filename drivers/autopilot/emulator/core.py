@@ -1,0 +1,339 @@
+"""The emulated PX4's commander and navigator, and its message dispatch (see the package doc)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from drivers.autopilot.emulator.flight import FlightModel
+from drivers.autopilot.emulator.link import serve_udp
+from drivers.autopilot.emulator.model import (
+    ARM_FORCE_MAGIC,
+    COMPONENT_ID,
+    DEFAULT_INTERVALS_S,
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_LOCAL_NED,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    POSITION_IGNORE,
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    RESULT_UNSUPPORTED,
+    SYSTEM_ID,
+    VELOCITY_IGNORE,
+    YAW_IGNORE,
+    Airframe,
+    AutoMode,
+    EmulatorStats,
+    Guidance,
+    MainMode,
+    SetpointReceipt,
+)
+from drivers.autopilot.emulator.params import DEFAULT_PARAMS, ParamServer
+from drivers.autopilot.emulator.telemetry import Telemetry
+from drivers.autopilot.frames import Vec3
+
+log = logging.getLogger(__name__)
+
+
+class Px4Emulator(FlightModel):
+    """The PX4 side of the link. Sans-IO core (:meth:`feed`, :meth:`tick`) plus :meth:`run`.
+
+    ``target`` is where MAVSDK listens (``udpin://host:port`` on its side).
+    """
+
+    def __init__(
+        self,
+        target: tuple[str, int],
+        airframe: Airframe,
+        guidance: Guidance,
+        home_geodetic: tuple[float, float, float] = (37.4109, -6.0017, 10.0),
+        heartbeat_hz: float = 1.0,
+        params: dict[str, float] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        merged = dict(DEFAULT_PARAMS)
+        if params:
+            merged.update(params)
+        super().__init__(airframe, guidance, merged, home_geodetic, clock)
+        self.target = target
+        self.heartbeat_period_s = 1.0 / heartbeat_hz
+        self.stats = EmulatorStats()
+        self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.mav.robust_parsing = True
+        self._write: Callable[[bytes], None] | None = None
+        self._t_boot = clock()
+        self.intervals_s = dict(DEFAULT_INTERVALS_S)
+        self.setpoint_log: deque[SetpointReceipt] = deque(maxlen=4096)
+        self.external_positions: deque[tuple[int, Vec3]] = deque(maxlen=1024)
+        """(t_mono_ns, NED position) of every mocap/vision fix received."""
+        self.on_setpoint: Callable[[SetpointReceipt], None] | None = None
+        self.local_port: int | None = None
+        """The UDP port the emulator sends from, once :meth:`run` has opened it."""
+        self.param_server = ParamServer(self.params, self.send, self.mav)
+        self.telemetry = Telemetry(self)
+
+    # ---- wire ---------------------------------------------------------------------------
+
+    def attach(self, write: Callable[[bytes], None] | None) -> None:
+        self._write = write
+
+    def send(self, msg: Any, *, heartbeat: bool = False) -> None:
+        if self._write is None or self.faults.link_loss:
+            return
+        if heartbeat and self.faults.heartbeat_loss:
+            return
+        self._write(msg.pack(self.mav))
+        self.stats.tx_messages += 1
+
+    def time_boot_ms(self) -> int:
+        return int((self.clock() - self._t_boot) * 1000) & 0xFFFFFFFF
+
+    def feed(self, data: bytes) -> None:
+        """Bytes from one datagram the client sent."""
+        if self.faults.link_loss:
+            return
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            self.stats.rx_garbage_bytes += len(data)
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats.rx_garbage_bytes += len(msg.get_msgbuf())
+                continue
+            self.stats.rx_messages += 1
+            try:
+                self._handle(msg)
+            except (ValueError, TypeError, KeyError) as exc:  # a malformed field, not a crash
+                log.warning("emulator: bad %s: %s", msg.get_type(), exc)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self._last_gcs_heartbeat = self.clock()
+            if self._dl_lost:
+                self._dl_lost = False
+                self._statustext(6, "Data link regained")
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.target_system in (0, SYSTEM_ID) and msg.target_component in (0, COMPONENT_ID):
+                self._command(msg)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system == SYSTEM_ID and msg.target_component in (0, COMPONENT_ID):
+                self._setpoint(msg)
+        elif kind in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
+            self.param_server.handle(msg)
+        elif kind == "ATT_POS_MOCAP" or kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
+            self._external_position((msg.x, msg.y, msg.z))
+        else:
+            self.stats.unhandled[kind] = self.stats.unhandled.get(kind, 0) + 1
+
+    def _ack(self, msg: Any, result: int) -> None:
+        self.send(
+            self.mav.command_ack_encode(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    # ---- commands -----------------------------------------------------------------------
+
+    def _command(self, msg: Any) -> None:
+        cmd = int(msg.command)
+        self._fault_transitions()  # a switch flipped since the last tick applies now
+        self.stats.commands[cmd] = self.stats.commands.get(cmd, 0) + 1
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        if msg.get_type() == "COMMAND_INT":
+            p += [float(msg.x), float(msg.y), msg.z]
+        else:
+            p += [msg.param5, msg.param6, msg.param7]
+        handler = {
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            mavlink.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mavlink.MAV_CMD_NAV_LAND: self._cmd_land,
+            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
+            mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+        }.get(cmd)
+        result = RESULT_UNSUPPORTED if handler is None else handler(p)
+        self._ack(msg, result)
+
+    def _cmd_arm(self, p: list[float]) -> int:
+        force = p[1] == ARM_FORCE_MAGIC
+        if p[0] >= 0.5:
+            if self.armed:
+                return RESULT_ACCEPTED
+            if not force and not self._health_ok():
+                self._statustext(3, "Arming denied: preflight checks failed")
+                return RESULT_DENIED
+            if not force and not self.landed:
+                return RESULT_DENIED
+            self._arm()
+            return RESULT_ACCEPTED
+        if not self.armed:
+            return RESULT_ACCEPTED
+        if not force and not self.landed:
+            self._statustext(3, "Disarming denied: not landed")
+            return RESULT_DENIED
+        self._disarm("commanded")
+        return RESULT_ACCEPTED
+
+    def _cmd_takeoff(self, p: list[float]) -> int:
+        if not self.armed:
+            self._statustext(3, "Takeoff denied: disarmed")
+            return RESULT_DENIED
+        if self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.TAKEOFF:
+            return RESULT_ACCEPTED  # a resend
+        if self._pilot_took_over:
+            return RESULT_DENIED
+        k = self.airframe.kinematics()
+        if math.isfinite(p[6]):
+            altitude = p[6] - self.home_geodetic[2]
+        else:
+            altitude = self.params["MIS_TAKEOFF_ALT"]
+        # From an array top the home-relative altitude may be below us: climb at least 0.5 m.
+        self._takeoff_target_d = min(-altitude, k.position_ned[2] - 0.5)
+        self._hold_ned = (k.position_ned[0], k.position_ned[1], self._takeoff_target_d)
+        self._hold_yaw = k.rpy_rad[2]
+        self._set_mode(MainMode.AUTO, AutoMode.TAKEOFF)
+        return RESULT_ACCEPTED
+
+    def _cmd_land(self, p: list[float]) -> int:
+        if not self.armed:
+            return RESULT_DENIED
+        if not (self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.LAND):
+            if self._pilot_took_over:
+                return RESULT_DENIED
+            self._capture_hold()
+            self._set_mode(MainMode.AUTO, AutoMode.LAND)
+        return RESULT_ACCEPTED
+
+    def _cmd_rtl(self, p: list[float]) -> int:
+        if not self.armed:
+            return RESULT_DENIED
+        if self._pilot_took_over:
+            return RESULT_DENIED
+        self._enter_rtl()
+        return RESULT_ACCEPTED
+
+    def _cmd_set_mode(self, p: list[float]) -> int:
+        if not int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return RESULT_UNSUPPORTED
+        try:
+            main = MainMode(int(p[1]))
+            sub = AutoMode(int(p[2]) if math.isfinite(p[2]) else 0)
+        except ValueError:
+            return RESULT_DENIED
+        if (main, sub) == (self.main_mode, self.sub_mode):
+            return RESULT_ACCEPTED  # idempotent for resends
+        if self._pilot_took_over:
+            self._statustext(4, "Mode change denied: pilot in control")
+            return RESULT_DENIED
+        if main == MainMode.OFFBOARD:
+            if self.faults.offboard_rejection or not self._offboard_signal_ok():
+                self._statustext(3, "Switching to Offboard is currently not available")
+                return RESULT_DENIED
+            self._offboard_lost_at = None
+        elif main == MainMode.AUTO:
+            if sub == AutoMode.RTL:
+                if not self.armed:
+                    return RESULT_DENIED
+                self._enter_rtl()
+                return RESULT_ACCEPTED
+            if sub == AutoMode.TAKEOFF:
+                return self._cmd_takeoff([math.nan] * 7)
+            if sub == AutoMode.LAND:
+                return self._cmd_land([math.nan] * 7)
+            if sub not in (AutoMode.LOITER, AutoMode.MISSION):
+                return RESULT_DENIED
+            self._capture_hold()
+        elif main in (MainMode.POSCTL, MainMode.ALTCTL, MainMode.STABILIZED, MainMode.MANUAL):
+            self._capture_hold()
+        else:
+            return RESULT_DENIED
+        self._set_mode(main, sub)
+        return RESULT_ACCEPTED
+
+    def _cmd_message_interval(self, p: list[float]) -> int:
+        msg_id, interval_us = int(p[0]), p[1]
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return RESULT_DENIED
+        if msg_id not in DEFAULT_INTERVALS_S:
+            return RESULT_UNSUPPORTED
+        if interval_us < 0:
+            self.intervals_s[msg_id] = math.inf
+        elif interval_us == 0:
+            self.intervals_s[msg_id] = DEFAULT_INTERVALS_S[msg_id]
+        else:
+            self.intervals_s[msg_id] = max(interval_us * 1e-6, 0.005)
+        self.telemetry.restart_stream(msg_id, self.clock())
+        return RESULT_ACCEPTED
+
+    def _cmd_request_message(self, p: list[float]) -> int:
+        msg_id = int(p[0])
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.telemetry.send_autopilot_version()
+            return RESULT_ACCEPTED
+        if msg_id in DEFAULT_INTERVALS_S:
+            self.telemetry.emit(msg_id)
+            return RESULT_ACCEPTED
+        return RESULT_UNSUPPORTED
+
+    def _cmd_capabilities(self, p: list[float]) -> int:
+        self.telemetry.send_autopilot_version()
+        return RESULT_ACCEPTED
+
+    # ---- setpoints and external position ------------------------------------------------
+
+    def _setpoint(self, msg: Any) -> None:
+        mask = int(msg.type_mask)
+        if msg.coordinate_frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED):
+            return
+        position: Vec3 = (msg.x, msg.y, msg.z) if not mask & POSITION_IGNORE else (math.nan,) * 3
+        velocity: Vec3 = (msg.vx, msg.vy, msg.vz) if not mask & VELOCITY_IGNORE else (0.0,) * 3
+        if msg.coordinate_frame == MAV_FRAME_BODY_NED:
+            yaw = self.airframe.kinematics().rpy_rad[2]
+            c, s = math.cos(yaw), math.sin(yaw)
+            velocity = (
+                c * velocity[0] - s * velocity[1],
+                s * velocity[0] + c * velocity[1],
+                velocity[2],
+            )
+            position = (math.nan,) * 3
+        receipt = SetpointReceipt(
+            time.monotonic_ns(),
+            int(msg.coordinate_frame),
+            mask,
+            position,
+            velocity,
+            msg.yaw if not mask & YAW_IGNORE else math.nan,
+        )
+        self._last_setpoint = receipt
+        self.setpoint_log.append(receipt)
+        self.stats.setpoints += 1
+        if self.on_setpoint is not None:
+            self.on_setpoint(receipt)
+
+    def _external_position(self, p_ned: Vec3) -> None:
+        self.stats.external_positions += 1
+        self.external_positions.append(
+            (time.monotonic_ns(), (float(p_ned[0]), float(p_ned[1]), float(p_ned[2])))
+        )
+
+    def tick(self) -> None:
+        """Advance the commander and the navigator, then emit what is due."""
+        now = self.clock()
+        self.step_flight(now)
+        self.telemetry.emit_due(now)
+
+    # ---- I/O ----------------------------------------------------------------------------
+
+    async def run(self, tick_hz: float = 100.0) -> None:
+        """Open the UDP endpoint and serve until cancelled."""
+        await serve_udp(self, tick_hz)
