@@ -185,7 +185,7 @@ async def test_offboard_loss_failsafe_holds_then_lands(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
     """Setpoints stop reaching PX4 (the radio drops): PX4 holds, then lands by itself."""
-    params = {"COM_OF_LOSS_T": 0.5, "COM_OBL_HOLD_T": 1.0}
+    params = {"COM_OF_LOSS_T": 0.5, "COM_FAIL_ACT_T": 1.0}
     async with flying_rig(paper_scenario, udp_port, params=params, watchdog_s=30.0) as rig:
         link = rig.link
         await link.arm()

@@ -212,7 +212,7 @@ async def test_takeoff_altitude_comes_from_the_parameter(
 async def test_offboard_needs_setpoints_and_fails_safe_without_them(
     paper_scenario: Scenario, udp_port: int
 ) -> None:
-    params = {"COM_OF_LOSS_T": 0.5, "COM_OBL_HOLD_T": 1.0}
+    params = {"COM_OF_LOSS_T": 0.5, "COM_FAIL_ACT_T": 1.0}
     async with emulated_px4(paper_scenario, udp_port, params) as (px4, world, gcs):
         await gcs.command(400, 1.0)
         assert (await gcs.command(176, 1.0, 6.0)).result == 2  # no setpoint stream yet
@@ -232,7 +232,7 @@ async def test_offboard_needs_setpoints_and_fails_safe_without_them(
         assert px4.main_mode == MainMode.OFFBOARD
         assert world.vehicle.contact == "air"
         assert world.vehicle.position_e[2] > 1.0
-        # The stream stops: hold after COM_OF_LOSS_T, land after COM_OBL_HOLD_T.
+        # The stream stops: hold after COM_OF_LOSS_T, land after COM_FAIL_ACT_T.
         await wait_until(lambda: px4.sub_mode == AutoMode.LOITER, 1.5)
         await wait_until(lambda: px4.sub_mode == AutoMode.LAND, 2.5)
         await wait_until(lambda: px4.landed, 6.0)

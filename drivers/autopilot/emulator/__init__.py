@@ -11,8 +11,8 @@ ACK arrives.
 Behind the wire sits a small model of PX4's commander and navigator: arming
 gated on health, AUTO.TAKEOFF → AUTO.LOITER, AUTO.LAND → land detector →
 auto-disarm, AUTO.RTL, offboard entry gated on fresh setpoints and the
-offboard-loss failsafe (hold, then land), the data-link-loss failsafe, battery
-drain. The emulator does not fly anything: it publishes a :class:`Guidance`
+offboard-loss failsafe (hold COM_FAIL_ACT_T, then COM_OBL_RC_ACT), the data-link-loss
+failsafe, battery drain. The emulator does not fly anything: it publishes a :class:`Guidance`
 (armed, may-lift, position/velocity/yaw setpoint in local NED) that the
 physics (``pipebotd.hil.multirotor``) tracks, and reads the body back through
 the :class:`Airframe` protocol.

@@ -34,7 +34,7 @@ from drivers.autopilot.emulator.model import (
     MainMode,
     SetpointReceipt,
 )
-from drivers.autopilot.emulator.params import DEFAULT_PARAMS, ParamServer
+from drivers.autopilot.emulator.params import ParamServer, initial_params
 from drivers.autopilot.emulator.telemetry import Telemetry
 from drivers.autopilot.frames import Vec3
 
@@ -57,10 +57,7 @@ class Px4Emulator(FlightModel):
         params: dict[str, float] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        merged = dict(DEFAULT_PARAMS)
-        if params:
-            merged.update(params)
-        super().__init__(airframe, guidance, merged, home_geodetic, clock)
+        super().__init__(airframe, guidance, initial_params(params), home_geodetic, clock)
         self.target = target
         self.heartbeat_period_s = 1.0 / heartbeat_hz
         self.stats = EmulatorStats()

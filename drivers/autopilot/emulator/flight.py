@@ -185,13 +185,11 @@ class FlightModel:
             self._offboard_lost_at is not None
             and self.main_mode == MainMode.AUTO
             and self.sub_mode == AutoMode.LOITER
-            and now - self._offboard_lost_at > self.params["COM_OBL_HOLD_T"]
+            and now - self._offboard_lost_at > self.params["COM_FAIL_ACT_T"]
         ):
             self._offboard_lost_at = None
             if self.armed and not self.landed:
-                self._statustext(4, "Failsafe: no offboard, land")
-                self._capture_hold()
-                self._set_mode(MainMode.AUTO, AutoMode.LAND)
+                self._offboard_loss_action(int(self.params["COM_OBL_RC_ACT"]))
         elif not (self.main_mode == MainMode.AUTO and self.sub_mode == AutoMode.LOITER):
             self._offboard_lost_at = None
         heard = self._last_gcs_heartbeat
@@ -225,6 +223,23 @@ class FlightModel:
             self._statustext(4, "Low battery level! Return advised")
         elif fraction >= self.params["BAT_LOW_THR"]:
             self._low_battery_warned = False
+
+    def _offboard_loss_action(self, action: int) -> None:
+        """COM_OBL_RC_ACT after the COM_FAIL_ACT_T hold (PX4's failsafe framework)."""
+        self._capture_hold()
+        if action == 3:
+            self._statustext(4, "Failsafe: no offboard, return")
+            self._enter_rtl()
+        elif action == 4:
+            self._statustext(4, "Failsafe: no offboard, land")
+            self._set_mode(MainMode.AUTO, AutoMode.LAND)
+        elif action in (0, 1, 2):
+            # Position / Altitude / Manual: the sticks are centred, so each holds here.
+            main = {0: MainMode.POSCTL, 1: MainMode.ALTCTL, 2: MainMode.STABILIZED}[action]
+            self._statustext(4, f"Failsafe: no offboard, {main.name.lower()}")
+            self._set_mode(main)
+        else:  # 5 hold (6 terminate and 7 disarm in the air are not modelled: hold)
+            self._statustext(4, "Failsafe: no offboard, hold")
 
     def _navigate(self, k: Kinematics, now: float) -> None:
         g = self.guidance
