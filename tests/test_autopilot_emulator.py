@@ -7,18 +7,14 @@ and the emulator's parser fed garbage.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
-import math
 import os
 import sys
-from collections import defaultdict
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from autopilot_rig import physics
+from autopilot_rig import GCS_COMPID, GCS_SYSID, emulated_px4, gcs_on
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
@@ -33,89 +29,9 @@ from drivers.autopilot.emulator import (
 )
 from pipebotd.config.scenario import Scenario
 from pipebotd.hil.launcher import HilControl
-from pipebotd.hil.multirotor import Hexarotor
-from pipebotd.hil.world import World
 from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
-GCS_SYSID, GCS_COMPID = 255, 190
-
-
-class GroundStation(asyncio.DatagramProtocol):
-    """A minimal QGroundControl: listens on a UDP port, keeps what it hears by type."""
-
-    def __init__(self) -> None:
-        self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
-        self.mav.robust_parsing = True
-        self.by_type: dict[str, list[Any]] = defaultdict(list)
-        self.first_bytes: set[int] = set()
-        self.transport: asyncio.DatagramTransport | None = None
-        self.peer: tuple[str, int] | None = None
-        self.changed = asyncio.Event()
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.peer = addr
-        self.first_bytes.add(data[0])
-        for msg in self.mav.parse_buffer(data) or []:
-            self.by_type[msg.get_type()].append(msg)
-        self.changed.set()
-
-    def send(self, msg: Any) -> None:
-        assert self.transport is not None and self.peer is not None
-        self.transport.sendto(msg.pack(self.mav), self.peer)
-
-    async def next(self, kind: str, timeout_s: float = 3.0, after: int | None = None) -> Any:
-        start = len(self.by_type[kind]) if after is None else after
-        async with asyncio.timeout(timeout_s):
-            while len(self.by_type[kind]) <= start:
-                self.changed.clear()
-                await self.changed.wait()
-        return self.by_type[kind][start]
-
-    async def command(self, command: int, *params: float) -> Any:
-        p = [*params, *([math.nan] * (7 - len(params)))]
-        before = len(self.by_type["COMMAND_ACK"])
-        self.send(self.mav.command_long_encode(1, 1, command, 0, *p))
-        async with asyncio.timeout(2.0):
-            while True:
-                ack = await self.next("COMMAND_ACK", after=before)
-                before += 1
-                if ack.command == command:
-                    return ack
-
-
-@contextlib.asynccontextmanager
-async def gcs_on(port: int) -> AsyncIterator[GroundStation]:
-    loop = asyncio.get_running_loop()
-    transport, gcs = await loop.create_datagram_endpoint(
-        GroundStation, local_addr=("127.0.0.1", port)
-    )
-    try:
-        yield gcs
-    finally:
-        transport.close()
-
-
-@contextlib.asynccontextmanager
-async def emulated_px4(
-    scenario: Scenario, port: int, params: dict[str, float] | None = None
-) -> AsyncIterator[tuple[Px4Emulator, World, GroundStation]]:
-    world = World(scenario)
-    guidance = Guidance()
-    airframe = Hexarotor(world, guidance)
-    world.add(airframe)
-    px4 = Px4Emulator(("127.0.0.1", port), airframe, guidance, heartbeat_hz=10.0, params=params)
-    async with gcs_on(port) as gcs, asyncio.TaskGroup() as tg:
-        tasks = [tg.create_task(px4.run()), tg.create_task(physics(world))]
-        try:
-            await gcs.next("HEARTBEAT")
-            yield px4, world, gcs
-        finally:
-            for t in tasks:
-                t.cancel()
 
 
 def test_custom_mode_encoding_matches_px4() -> None:

@@ -12,12 +12,11 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
-from autopilot_rig import physics
+from autopilot_rig import emulated_px4, physics
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.plugins.param import ParamError
 from pymavlink.dialects.v20 import common as mavlink
-from test_autopilot_emulator import emulated_px4
 
 from drivers.autopilot.emulator import Guidance, Px4Emulator, int32_as_param_float
 from drivers.autopilot.emulator.params import PARAM_SPECS, coerce_param, param_float_as_int32

@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from drivers.autopilot.emulator.flight import FlightModel
 from drivers.autopilot.emulator.link import serve_udp
+from drivers.autopilot.emulator.mission import MissionServer
 from drivers.autopilot.emulator.model import (
     ARM_FORCE_MAGIC,
     COMPONENT_ID,
@@ -74,6 +75,7 @@ class Px4Emulator(FlightModel):
         """The UDP port the emulator sends from, once :meth:`run` has opened it."""
         self.param_server = ParamServer(self.params, self.send, self.mav)
         self.telemetry = Telemetry(self)
+        self.mission = MissionServer(self.mav, self.send, self._statustext, clock)
 
     # ---- wire ---------------------------------------------------------------------------
 
@@ -125,6 +127,8 @@ class Px4Emulator(FlightModel):
                 self._setpoint(msg)
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
             self.param_server.handle(msg)
+        elif kind.startswith("MISSION_"):
+            self.mission.handle(msg)
         elif kind == "ATT_POS_MOCAP" or kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
             self._external_position((msg.x, msg.y, msg.z))
         else:
@@ -327,6 +331,7 @@ class Px4Emulator(FlightModel):
         """Advance the commander and the navigator, then emit what is due."""
         now = self.clock()
         self.step_flight(now)
+        self.mission.tick(now)
         self.telemetry.emit_due(now)
 
     # ---- I/O ----------------------------------------------------------------------------
