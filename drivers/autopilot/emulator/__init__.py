@@ -17,9 +17,23 @@ failsafe, battery drain. The emulator does not fly anything: it publishes a :cla
 physics (``pipebotd.hil.multirotor``) tracks, and reads the body back through
 the :class:`Airframe` protocol.
 
+Also as PX4 does: TIMESYNC requests (tc1 = 0) are answered with the emulator's time;
+SYSTEM_TIME and ALTITUDE stream at 1 Hz; HEARTBEAT.base_mode carries the AUTO / GUIDED /
+STABILIZE / MANUAL_INPUT flags PX4's ``get_mavlink_navigation_mode`` sets per mode; a
+take-off with an altitude below MIS_TAKEOFF_ALT above the vehicle climbs to that minimum
+with "Using minimum takeoff altitude"; a command whose parameter is ±inf or NaN where a
+number is needed is DENIED (never dropped); typed parameters (:mod:`.params`) and the
+mission protocol (:mod:`.mission`).
+
+Not emulated (deliberately, for now): FLIGHT_INFORMATION; DO_REPOSITION, DO_CHANGE_SPEED
+and GET_MESSAGE_INTERVAL answer UNSUPPORTED; AUTO.MISSION is not flown; a take-off without
+an altitude goes to MIS_TAKEOFF_ALT above *home* (PX4: above the vehicle), see
+``Px4Emulator._cmd_takeoff``.
+
 Modules: :mod:`.model` (modes, body, guidance, fault switches), :mod:`.params` (the
 parameter table and protocol), :mod:`.telemetry` (the streams), :mod:`.link` (UDP),
-:mod:`.core` (commander, navigator, command handling).
+:mod:`.mission` (the mission protocol), :mod:`.flight` (commander and navigator),
+:mod:`.core` (message dispatch and commands).
 """
 
 from drivers.autopilot.emulator.core import Px4Emulator

@@ -109,7 +109,7 @@ class Px4Emulator(FlightModel):
             self.stats.rx_messages += 1
             try:
                 self._handle(msg)
-            except (ValueError, TypeError, KeyError) as exc:  # a malformed field, not a crash
+            except (ValueError, TypeError, KeyError, OverflowError) as exc:  # a bad field
                 log.warning("emulator: bad %s: %s", msg.get_type(), exc)
 
     def _handle(self, msg: Any) -> None:
@@ -131,8 +131,16 @@ class Px4Emulator(FlightModel):
             self.mission.handle(msg)
         elif kind == "ATT_POS_MOCAP" or kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
             self._external_position((msg.x, msg.y, msg.z))
+        elif kind == "TIMESYNC":
+            self._timesync(msg)
         else:
-            self.stats.unhandled[kind] = self.stats.unhandled.get(kind, 0) + 1
+            self.stats.count_unhandled(kind)
+
+    def _timesync(self, msg: Any) -> None:
+        """PX4's MavlinkTimesync: a request (tc1 == 0) gets our time in tc1, its ts1 back."""
+        if msg.tc1 == 0:
+            now_ns = int((self.clock() - self._t_boot) * 1e9)
+            self.send(self.mav.timesync_encode(now_ns, msg.ts1))
 
     def _ack(self, msg: Any, result: int) -> None:
         self.send(
@@ -162,7 +170,11 @@ class Px4Emulator(FlightModel):
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
         }.get(cmd)
-        result = RESULT_UNSUPPORTED if handler is None else handler(p)
+        try:
+            result = RESULT_UNSUPPORTED if handler is None else handler(p)
+        except (ValueError, OverflowError):  # ±inf or NaN where a number is needed
+            self.stats.bad_command_params += 1
+            result = RESULT_DENIED
         self._ack(msg, result)
 
     def _cmd_arm(self, p: list[float]) -> int:
@@ -195,11 +207,21 @@ class Px4Emulator(FlightModel):
             return RESULT_DENIED
         k = self.airframe.kinematics()
         if math.isfinite(p[6]):
-            altitude = p[6] - self.home_geodetic[2]
+            # PX4's navigator (takeoff.cpp): at least MIS_TAKEOFF_ALT above where we are.
+            minimum_d = k.position_ned[2] - self.params["MIS_TAKEOFF_ALT"]
+            target_d = -(p[6] - self.home_geodetic[2])
+            if target_d > minimum_d + 0.1:  # PX4 does not complain about less than 10 cm
+                self._statustext(
+                    2, f"Using minimum takeoff altitude: {self.params['MIS_TAKEOFF_ALT']:.2f} m"
+                )
+            self._takeoff_target_d = min(target_d, minimum_d)
         else:
+            # No altitude given (MAVSDK's takeoff): MIS_TAKEOFF_ALT above home, and from an
+            # array top at least 0.5 m up. PX4 climbs MIS_TAKEOFF_ALT above the current
+            # position here; the daemon sets MIS_TAKEOFF_ALT relative to home, so the
+            # emulator keeps its reading until the daemon's take-off is changed to match.
             altitude = self.params["MIS_TAKEOFF_ALT"]
-        # From an array top the home-relative altitude may be below us: climb at least 0.5 m.
-        self._takeoff_target_d = min(-altitude, k.position_ned[2] - 0.5)
+            self._takeoff_target_d = min(-altitude, k.position_ned[2] - 0.5)
         self._hold_ned = (k.position_ned[0], k.position_ned[1], self._takeoff_target_d)
         self._hold_yaw = k.rpy_rad[2]
         self._set_mode(MainMode.AUTO, AutoMode.TAKEOFF)

@@ -18,6 +18,10 @@ COMPONENT_ID = 1
 MAV_TYPE_HEXAROTOR = 13
 MAV_AUTOPILOT_PX4 = 12
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 SENSOR_GYRO = 0x1
@@ -67,6 +71,19 @@ class AutoMode(IntEnum):
 def custom_mode(main: MainMode, sub: AutoMode = AutoMode.NONE) -> int:
     """PX4's custom_mode: main mode in byte 2, sub mode in byte 3."""
     return (int(main) << 16) | (int(sub) << 24)
+
+
+def base_mode(main: MainMode, armed: bool) -> int:
+    """HEARTBEAT.base_mode as PX4's get_mavlink_navigation_mode sets it for a multicopter."""
+    flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    manual, stab = MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, MAV_MODE_FLAG_STABILIZE_ENABLED
+    if main in (MainMode.AUTO, MainMode.OFFBOARD):
+        return flags | MAV_MODE_FLAG_AUTO_ENABLED | stab | MAV_MODE_FLAG_GUIDED_ENABLED
+    if main == MainMode.POSCTL:
+        return flags | manual | stab | MAV_MODE_FLAG_GUIDED_ENABLED
+    if main == MainMode.ACRO:
+        return flags | manual
+    return flags | manual | stab  # MANUAL (rotary wing), STABILIZED, ALTCTL
 
 
 def decode_custom_mode(value: int) -> tuple[MainMode, AutoMode]:
@@ -145,6 +162,8 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: 1.0,
 }
 
 
@@ -158,6 +177,9 @@ class SetpointReceipt:
     yaw_rad: float
 
 
+MAX_UNHANDLED_KINDS = 32
+
+
 @dataclass
 class EmulatorStats:
     rx_messages: int = 0
@@ -167,3 +189,11 @@ class EmulatorStats:
     setpoints: int = 0
     external_positions: int = 0
     unhandled: dict[str, int] = field(default_factory=dict)
+    """By message type, at most MAX_UNHANDLED_KINDS keys; the rest add up under "other"."""
+    bad_command_params: int = 0
+    """Commands denied because a parameter was ±inf or NaN where a number was needed."""
+
+    def count_unhandled(self, kind: str) -> None:
+        if kind not in self.unhandled and len(self.unhandled) >= MAX_UNHANDLED_KINDS:
+            kind = "other"  # random input names hundreds of UNKNOWN_<id> types: bound them
+        self.unhandled[kind] = self.unhandled.get(kind, 0) + 1

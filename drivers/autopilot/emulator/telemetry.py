@@ -10,13 +10,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from drivers.autopilot.emulator.model import (
     MAV_AUTOPILOT_PX4,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_MODE_FLAG_SAFETY_ARMED,
     MAV_TYPE_HEXAROTOR,
     SENSOR_ACCEL,
     SENSOR_GYRO,
     SENSOR_PREARM_CHECK,
     SENSORS_PRESENT,
+    base_mode,
 )
 from drivers.autopilot.frames import ned_to_geodetic, quaternion_from_rpy
 
@@ -51,7 +50,7 @@ class Telemetry:
 
     def send_heartbeat(self) -> None:
         px4 = self.px4
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if px4.armed else 0)
+        base = base_mode(px4.main_mode, px4.armed)
         state = mavlink.MAV_STATE_ACTIVE if px4.armed else mavlink.MAV_STATE_STANDBY
         if px4.faults.health_failure:
             state = mavlink.MAV_STATE_CRITICAL
@@ -148,6 +147,17 @@ class Telemetry:
                     0.0,
                     0.0,
                     0.0,
+                )
+            )
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            px4.send(m.system_time_encode(int(time.time() * 1e6), t_ms))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_ALTITUDE:
+            above_home_m = -k.position_ned[2]
+            amsl_m = px4.home_geodetic[2] + above_home_m
+            nan = math.nan
+            px4.send(
+                m.altitude_encode(
+                    int(t_ms * 1000), amsl_m, amsl_m, above_home_m, above_home_m, nan, nan
                 )
             )
         elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
