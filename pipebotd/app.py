@@ -66,6 +66,8 @@ class RunOptions:
     """Give up after this long (tests): the run ends with exit status 1."""
     hil_ports: dict[str, str] | None = None
     """Use an already running HIL (tests) instead of starting one."""
+    gcs_port: int | None = None
+    """Dry-run: the emulated PX4's ground-station endpoint sends to this UDP port."""
 
 
 EXIT_OK = 0
@@ -103,9 +105,10 @@ def serial_port_problems(config: PipebotConfig, config_path: Path) -> list[str]:
 class HilChild:
     """``pipebot-hil`` as a child process of a dry-run."""
 
-    def __init__(self, scenario_path: Path, workdir: Path) -> None:
+    def __init__(self, scenario_path: Path, workdir: Path, gcs_port: int | None = None) -> None:
         self.scenario_path = scenario_path
         self.workdir = workdir
+        self.gcs_port = gcs_port
         self.ports_json = workdir / "ports.json"
         self.proc: asyncio.subprocess.Process | None = None
         self._log: IO[bytes] | None = None
@@ -133,6 +136,8 @@ class HilChild:
             "--remove-dir",
             str(self.workdir),
         ]
+        if self.gcs_port is not None:
+            cmd += ["--gcs-port", str(self.gcs_port)]
         # Kept open: the child removes the file with its directory when it exits, and its
         # last words are still readable through this descriptor.
         self._log = open(self.workdir / "hil.log", "w+b")  # noqa: ASYNC230, SIM115 - a local log
@@ -366,7 +371,9 @@ class Daemon:
                     tmp = tempfile.TemporaryDirectory(
                         prefix="pipebotd-dry-run-", ignore_cleanup_errors=True
                     )
-                    self.hil = HilChild(Path(self.scenario_path), Path(tmp.name))
+                    self.hil = HilChild(
+                        Path(self.scenario_path), Path(tmp.name), self.options.gcs_port
+                    )
                     self.hil_ports = await self.hil.start()
                 self.config, self.absent_devices = resolve_hil_ports(self.config, self.hil_ports)
                 if self.absent_devices:

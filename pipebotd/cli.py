@@ -87,6 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         "--summary-json", type=Path, default=None, help="also write the run summary as JSON"
     )
     p.add_argument("-v", "--verbose", action="store_true", help="dry-run: print every log line too")
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        default=None,
+        help="dry-run: the emulated PX4 also sends MAVLink to this UDP port, for QGroundControl"
+        " or MAVProxy (PX4 SITL uses 14550)",
+    )
     p.add_argument("--duration", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -110,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             dry_run=args.dry_run,
             record_dir=args.record_dir,
             duration_s=args.duration,
+            gcs_port=args.gcs_port,
         )
         result = run_daemon(config, options)
     except ConfigError as exc:

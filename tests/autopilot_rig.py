@@ -60,13 +60,19 @@ async def flying_rig(
     record_mavlink: bool = True,
     heartbeat_hz: float = 5.0,
     speedup: float = 2.0,
+    gcs_port: int | None = None,
 ) -> AsyncIterator[Rig]:
     world = World(scenario)
     guidance = Guidance()
     airframe = Hexarotor(world, guidance)
     world.add(airframe)
     px4 = Px4Emulator(
-        ("127.0.0.1", port), airframe, guidance, heartbeat_hz=heartbeat_hz, params=params
+        ("127.0.0.1", port),
+        airframe,
+        guidance,
+        heartbeat_hz=heartbeat_hz,
+        params=params,
+        gcs_target=None if gcs_port is None else ("127.0.0.1", gcs_port),
     )
     rig = Rig(world, px4, airframe, AutopilotLink("", connect_timeout_s=5.0))
     rig.link = AutopilotLink(

@@ -33,9 +33,10 @@ COMPACT_CONFIG = ROOT / "tests" / "data" / "mission-compact.toml"
 
 @contextlib.asynccontextmanager
 async def hil_process(
-    scenario: Path, workdir: Path
+    scenario: Path, workdir: Path, gcs_port: int | None = None
 ) -> AsyncIterator[tuple[dict[str, str], HilControl]]:
     ports_json = workdir / "ports.json"
+    gcs = [] if gcs_port is None else ["--gcs-port", str(gcs_port)]
     with open(workdir / "hil.log", "wb") as log:
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
@@ -49,6 +50,7 @@ async def hil_process(
             str(workdir / "dev"),
             "--mavlink-port",
             str(free_udp_port()),
+            *gcs,
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
             stderr=log,

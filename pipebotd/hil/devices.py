@@ -56,6 +56,9 @@ class HilOptions:
     seed: int | None = None
     speedup: float = 1.0
     mavlink_heartbeat_hz: float = 1.0
+    gcs_port: int | None = None
+    """A second MAVLink endpoint, sending to this loopback port, for a ground station (PX4
+    SITL's 14550): QGroundControl or MAVProxy watch, or take over, while the daemon flies."""
 
 
 def build_devices(world: World, options: HilOptions, rng: random.Random) -> list[Device]:
@@ -87,6 +90,7 @@ def autopilot_device(world: World, options: HilOptions) -> UdpDevice:
         airframe,
         guidance,
         heartbeat_hz=options.mavlink_heartbeat_hz,
+        gcs_target=None if options.gcs_port is None else ("127.0.0.1", options.gcs_port),
     )
     return UdpDevice(
         "autopilot",

@@ -222,7 +222,12 @@ async def _serve(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     world = World(scenario)
     directory = Path(args.dir) if args.dir else Path(tempfile.mkdtemp(prefix="pipebot-hil-"))
-    options = HilOptions(mavlink_port=args.mavlink_port, seed=args.seed, speedup=args.speedup)
+    options = HilOptions(
+        mavlink_port=args.mavlink_port,
+        seed=args.seed,
+        speedup=args.speedup,
+        gcs_port=args.gcs_port,
+    )
     server = HilServer(world, directory, options)
     loop = asyncio.get_running_loop()
     main_task = asyncio.current_task()
@@ -280,6 +285,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ports-json", required=True, type=Path, help="where to write the port map")
     p.add_argument("--dir", type=Path, help="directory for the pty links (default: a new temp dir)")
     p.add_argument("--mavlink-port", type=int, default=14540, help="UDP port MAVSDK listens on")
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        default=None,
+        help="also send MAVLink to this UDP port, for a ground station (PX4 SITL: 14550)",
+    )
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--speedup", type=float, default=1.0, help=argparse.SUPPRESS)
     p.add_argument("--parent-pid", type=int, help="exit (SIGTERM) when this parent process dies")

@@ -12,7 +12,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from drivers.autopilot.emulator.flight import FlightModel
-from drivers.autopilot.emulator.link import serve_udp
+from drivers.autopilot.emulator.link import GCS, MAIN, LinkEnd, serve_udp
 from drivers.autopilot.emulator.mission import MissionServer
 from drivers.autopilot.emulator.model import (
     ARM_FORCE_MAGIC,
@@ -57,6 +57,7 @@ class Px4Emulator(FlightModel):
         heartbeat_hz: float = 1.0,
         params: dict[str, float] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        gcs_target: tuple[str, int] | None = None,
     ) -> None:
         super().__init__(airframe, guidance, initial_params(params), home_geodetic, clock)
         self.target = target
@@ -64,41 +65,80 @@ class Px4Emulator(FlightModel):
         self.stats = EmulatorStats()
         self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.mav.robust_parsing = True
-        self._write: Callable[[bytes], None] | None = None
+        self.gcs_target = gcs_target
         self._t_boot = clock()
         self.intervals_s = dict(DEFAULT_INTERVALS_S)
         self.setpoint_log: deque[SetpointReceipt] = deque(maxlen=4096)
         self.external_positions: deque[tuple[int, Vec3]] = deque(maxlen=1024)
         """(t_mono_ns, NED position) of every mocap/vision fix received."""
         self.on_setpoint: Callable[[SetpointReceipt], None] | None = None
-        self.local_port: int | None = None
-        """The UDP port the emulator sends from, once :meth:`run` has opened it."""
-        self.param_server = ParamServer(self.params, self.send, self.mav)
         self.telemetry = Telemetry(self)
-        self.mission = MissionServer(self.mav, self.send, self._statustext, clock)
+        self.links: dict[str, LinkEnd] = {MAIN: self._link_end(MAIN)}
+        """The daemon's link (``main``) and, with ``gcs_target``, a ground station's (``gcs``)."""
+        if gcs_target is not None:
+            gcs = self.links[GCS] = self._link_end(GCS)
+            gcs.mission.lists = self.mission.lists  # one store, as PX4's dataman
+            gcs.mission.crc32 = self.mission.crc32
+
+    def _link_end(self, name: str) -> LinkEnd:
+        mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        mav.robust_parsing = True
+
+        def reply(msg: Any) -> None:
+            self.send_to(name, msg)
+
+        return LinkEnd(
+            name,
+            mav,
+            ParamServer(self.params, reply, self.mav),
+            MissionServer(self.mav, reply, self._statustext, self.clock),
+        )
+
+    @property
+    def param_server(self) -> ParamServer:
+        return self.links[MAIN].params
+
+    @property
+    def mission(self) -> MissionServer:
+        return self.links[MAIN].mission
+
+    @property
+    def local_port(self) -> int | None:
+        """The UDP port the emulator sends from, once :meth:`run` has opened it."""
+        return self.links[MAIN].local_port
 
     # ---- wire ---------------------------------------------------------------------------
 
-    def attach(self, write: Callable[[bytes], None] | None) -> None:
-        self._write = write
+    def attach(self, write: Callable[[bytes], None] | None, link: str = MAIN) -> None:
+        self.links[link].write = write
 
     def send(self, msg: Any, *, heartbeat: bool = False) -> None:
-        if self._write is None or self.faults.link_loss:
+        """To every link: streams, HEARTBEAT, STATUSTEXT."""
+        for name in self.links:
+            self.send_to(name, msg, heartbeat=heartbeat)
+
+    def send_to(self, link: str, msg: Any, *, heartbeat: bool = False) -> None:
+        """To one link: the answer to a request that came in on it."""
+        end = self.links[link]
+        if end.write is None:
             return
-        if heartbeat and self.faults.heartbeat_loss:
+        if link == MAIN and (  # the fault switches model the daemon's link only
+            self.faults.link_loss or (heartbeat and self.faults.heartbeat_loss)
+        ):
             return
-        self._write(msg.pack(self.mav))
+        end.write(msg.pack(end.mav))
+        end.tx_messages += 1
         self.stats.tx_messages += 1
 
     def time_boot_ms(self) -> int:
         return int((self.clock() - self._t_boot) * 1000) & 0xFFFFFFFF
 
-    def feed(self, data: bytes) -> None:
-        """Bytes from one datagram the client sent."""
-        if self.faults.link_loss:
+    def feed(self, data: bytes, link: str = MAIN) -> None:
+        """Bytes from one datagram a client sent on ``link``."""
+        if link == MAIN and self.faults.link_loss:
             return
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = self.links[link].mav.parse_buffer(data) or []
         except mavlink.MAVError:
             self.stats.rx_garbage_bytes += len(data)
             return
@@ -108,11 +148,11 @@ class Px4Emulator(FlightModel):
                 continue
             self.stats.rx_messages += 1
             try:
-                self._handle(msg)
+                self._handle(msg, link)
             except (ValueError, TypeError, KeyError, OverflowError) as exc:  # a bad field
                 log.warning("emulator: bad %s: %s", msg.get_type(), exc)
 
-    def _handle(self, msg: Any) -> None:
+    def _handle(self, msg: Any, link: str = MAIN) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             self._last_gcs_heartbeat = self.clock()
@@ -121,37 +161,38 @@ class Px4Emulator(FlightModel):
                 self._statustext(6, "Data link regained")
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system in (0, SYSTEM_ID) and msg.target_component in (0, COMPONENT_ID):
-                self._command(msg)
+                self._command(msg, link)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_system == SYSTEM_ID and msg.target_component in (0, COMPONENT_ID):
                 self._setpoint(msg)
         elif kind in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
-            self.param_server.handle(msg)
+            self.links[link].params.handle(msg)
         elif kind.startswith("MISSION_"):
-            self.mission.handle(msg)
+            self.links[link].mission.handle(msg)
         elif kind == "ATT_POS_MOCAP" or kind in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
             self._external_position((msg.x, msg.y, msg.z))
         elif kind == "TIMESYNC":
-            self._timesync(msg)
+            self._timesync(msg, link)
         else:
             self.stats.count_unhandled(kind)
 
-    def _timesync(self, msg: Any) -> None:
+    def _timesync(self, msg: Any, link: str) -> None:
         """PX4's MavlinkTimesync: a request (tc1 == 0) gets our time in tc1, its ts1 back."""
         if msg.tc1 == 0:
             now_ns = int((self.clock() - self._t_boot) * 1e9)
-            self.send(self.mav.timesync_encode(now_ns, msg.ts1))
+            self.send_to(link, self.mav.timesync_encode(now_ns, msg.ts1))
 
-    def _ack(self, msg: Any, result: int) -> None:
-        self.send(
+    def _ack(self, msg: Any, result: int, link: str) -> None:
+        self.send_to(
+            link,
             self.mav.command_ack_encode(
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
+            ),
         )
 
     # ---- commands -----------------------------------------------------------------------
 
-    def _command(self, msg: Any) -> None:
+    def _command(self, msg: Any, link: str) -> None:
         cmd = int(msg.command)
         self._fault_transitions()  # a switch flipped since the last tick applies now
         self.stats.commands[cmd] = self.stats.commands.get(cmd, 0) + 1
@@ -175,7 +216,7 @@ class Px4Emulator(FlightModel):
         except (ValueError, OverflowError):  # ±inf or NaN where a number is needed
             self.stats.bad_command_params += 1
             result = RESULT_DENIED
-        self._ack(msg, result)
+        self._ack(msg, result, link)
 
     def _cmd_arm(self, p: list[float]) -> int:
         force = p[1] == ARM_FORCE_MAGIC
@@ -353,7 +394,8 @@ class Px4Emulator(FlightModel):
         """Advance the commander and the navigator, then emit what is due."""
         now = self.clock()
         self.step_flight(now)
-        self.mission.tick(now)
+        for end in self.links.values():
+            end.mission.tick(now)
         self.telemetry.emit_due(now)
 
     # ---- I/O ----------------------------------------------------------------------------
