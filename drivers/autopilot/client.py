@@ -34,21 +34,25 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.exceptions import MavsdkError
+from mavsdk.plugins.mission_raw import MissionItem as RawMissionItem
 from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
 from mavsdk.plugins.offboard import PositionNedYaw, VelocityNedYaw
 
 from drivers.autopilot.blocking import BlockingCalls, CallsExhausted
+from drivers.autopilot.frames import ned_to_geodetic
 from drivers.common.errors import DeviceTimeout, DriverError, NotConnected
 from drivers.common.sink import DeviceEvent, Publish, discard
 
@@ -57,6 +61,9 @@ log = logging.getLogger(__name__)
 DEVICE = "autopilot"
 T = TypeVar("T")
 
+MAV_FRAME_GLOBAL_INT = 5
+MAV_CMD_FENCE_POLYGON_INCLUSION = 5001
+MAV_MISSION_TYPE_FENCE = 1
 PILOT_MODES = frozenset({"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE"})
 FAILED_RESULTS_LINK = frozenset({"TIMEOUT", "CONNECTION_ERROR", "NO_SYSTEM"})
 SETPOINT_CALL_S = 0.5
@@ -96,6 +103,10 @@ class CommandTimeout(AutopilotError, DeviceTimeout):
 
 class AutopilotNotConnected(AutopilotError, NotConnected):
     """No autopilot, or its heartbeat is lost."""
+
+
+class GeofenceMismatch(AutopilotError):
+    """The geofence read back from PX4 is not the one uploaded."""
 
 
 class PilotInControl(AutopilotError):
@@ -349,6 +360,8 @@ class AutopilotLink:
         self._offboard: Any = None
         self._telemetry: Any = None
         self._mocap: Any = None
+        self._mission_raw: Any = None
+        self._param: Any = None
         self._changed = _Changed()
         self._setpoint: _Setpoint | None = None
         self._setpoint_fresh = asyncio.Event()
@@ -453,6 +466,7 @@ class AutopilotLink:
                     self._event("closed", f"link to {self.url} closed")
                 self._ready.clear()
                 self._action = self._offboard = self._telemetry = self._mocap = None
+                self._mission_raw = self._param = None
                 self._mavsdk = None
                 mavsdk.destroy()
 
@@ -461,6 +475,8 @@ class AutopilotLink:
         self._telemetry = TelemetryAsync(system)
         self._offboard = OffboardAsync(system)
         self._mocap = MocapAsync(system)
+        self._mission_raw = MissionRawAsync(system)
+        self._param = ParamAsync(system)
         tel = self._telemetry
         self._set_connected(True)
         self._event("connected", f"autopilot on {self.url}")
@@ -707,6 +723,62 @@ class AutopilotLink:
         self._require_link("arm")
         await self._call("arm", _method(self._action, "arm"))
         await self._wait_for("armed", lambda: self.armed, self.command_timeout_s)
+
+    async def set_geofence(
+        self, polygon_ne_m: Sequence[tuple[float, float]], max_height_m: float, action: int
+    ) -> None:
+        """PX4's own geofence, a second line of defence that holds if we stall: one inclusion
+        polygon (north, east in m about home, PX4's local frame), GF_MAX_VER_DIST as its
+        ceiling above home and GF_ACTION (1 warn, 2 hold, 3 return, 5 land). Read back and
+        compared; :class:`GeofenceMismatch` if PX4 holds something else."""
+        self._require_link("set_geofence")
+        if len(polygon_ne_m) < 3:
+            raise ValueError("a geofence polygon needs at least 3 vertices")
+        home = await self._call("home", _method(self._telemetry, "home"), quiet=True)
+        n = len(polygon_ne_m)
+        vertices = []
+        for north, east in polygon_ne_m:
+            lat, lon, _ = ned_to_geodetic(
+                (north, east, 0.0), home.latitude_deg, home.longitude_deg, 0.0
+            )
+            vertices.append((round(lat * 1e7), round(lon * 1e7)))
+        items = [
+            RawMissionItem(i, MAV_FRAME_GLOBAL_INT, MAV_CMD_FENCE_POLYGON_INCLUSION, 0, 1,
+                           float(n), 0.0, 0.0, 0.0, x, y, 0.0, MAV_MISSION_TYPE_FENCE)
+            for i, (x, y) in enumerate(vertices)
+        ]  # fmt: skip
+        await self._call(
+            "upload_geofence", _method(self._mission_raw, "upload_geofence", items), f"{n}"
+        )
+        await self._call(
+            "set_param_float",
+            _method(self._param, "set_param_float", "GF_MAX_VER_DIST", max_height_m),
+            f"GF_MAX_VER_DIST={max_height_m:g}",
+        )
+        await self._call(
+            "set_param_int",
+            _method(self._param, "set_param_int", "GF_ACTION", action),
+            f"GF_ACTION={action}",
+        )
+        back = await self._call(
+            "download_geofence", _method(self._mission_raw, "download_geofence")
+        )
+        got = [(int(i.command), int(i.x), int(i.y)) for i in back]
+        want = [(MAV_CMD_FENCE_POLYGON_INCLUSION, x, y) for x, y in vertices]
+        ceiling = await self._call(
+            "get_param_float", _method(self._param, "get_param_float", "GF_MAX_VER_DIST")
+        )
+        act = await self._call("get_param_int", _method(self._param, "get_param_int", "GF_ACTION"))
+        if got != want or abs(ceiling - max_height_m) > 1e-3 or act != action:
+            raise GeofenceMismatch(
+                f"PX4 holds {len(got)} fence items (want {n}), GF_MAX_VER_DIST {ceiling:g} "
+                f"(want {max_height_m:g}), GF_ACTION {act} (want {action})"
+            )
+        self._event(
+            "geofence_set",
+            f"PX4 geofence: {n} vertices, ceiling {max_height_m:g} m, GF_ACTION {action}",
+            "info",
+        )
 
     async def disarm(self) -> None:
         self._require_link("disarm")

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from drivers.autopilot.emulator.flight import FlightModel
 from drivers.autopilot.emulator.link import GCS, MAIN, LinkEnd, serve_udp
-from drivers.autopilot.emulator.mission import MissionServer
+from drivers.autopilot.emulator.mission import FENCE, MissionItem, MissionServer
 from drivers.autopilot.emulator.model import (
     ARM_FORCE_MAGIC,
     COMPONENT_ID,
@@ -93,6 +93,9 @@ class Px4Emulator(FlightModel):
             ParamServer(self.params, reply, self.mav),
             MissionServer(self.mav, reply, self._statustext, self.clock),
         )
+
+    def fence_items(self) -> list[MissionItem]:
+        return self.mission.lists[FENCE]
 
     @property
     def param_server(self) -> ParamServer:

@@ -12,6 +12,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+from drivers.autopilot.emulator.geofence import fence_violation
+from drivers.autopilot.emulator.mission import MissionItem
 from drivers.autopilot.emulator.model import (
     LANDED_STATE_IN_AIR,
     LANDED_STATE_LANDING,
@@ -72,6 +74,7 @@ class FlightModel:
         self._dl_lost = False
         self._pilot_took_over = False
         self._low_battery_warned = False
+        self._fence_violated = False
 
     def send(self, msg: Any, *, heartbeat: bool = False) -> None:
         raise NotImplementedError  # the wire is the subclass's
@@ -82,6 +85,7 @@ class FlightModel:
         self._fault_transitions()
         self._land_detector(k, now)
         self._failsafes(k, now)
+        self._geofence(k)
         self._navigate(k, now)
         self._drain_battery(now)
 
@@ -223,6 +227,36 @@ class FlightModel:
             self._statustext(4, "Low battery level! Return advised")
         elif fraction >= self.params["BAT_LOW_THR"]:
             self._low_battery_warned = False
+
+    def fence_items(self) -> list[MissionItem]:
+        """The geofence as uploaded (the subclass holds the mission store)."""
+        return []
+
+    def _geofence(self, k: Kinematics) -> None:
+        """PX4's geofence: on entering a violation, armed and flying, GF_ACTION."""
+        items = self.fence_items()
+        max_hor, max_ver = self.params["GF_MAX_HOR_DIST"], self.params["GF_MAX_VER_DIST"]
+        action = int(self.params["GF_ACTION"])
+        if not action or not (items or max_hor > 0 or max_ver > 0):
+            self._fence_violated = False
+            return
+        why = fence_violation(items, k.position_ned, self.home_geodetic, max_hor, max_ver)
+        if why is None or not self.armed or self.landed:
+            self._fence_violated = why is not None and self._fence_violated
+            return
+        if self._fence_violated:
+            return  # acted on entering the violation; the pilot or the GCS decides now
+        self._fence_violated = True
+        self._statustext(2, f"Geofence violated: {why}")
+        if action == 1 or self._pilot_took_over:
+            return
+        self._capture_hold()
+        if action == 2:
+            self._set_mode(MainMode.AUTO, AutoMode.LOITER)
+        elif action == 3:
+            self._enter_rtl()
+        else:  # 5 land; 4 (terminate) is not modelled: land
+            self._set_mode(MainMode.AUTO, AutoMode.LAND)
 
     def _offboard_loss_action(self, action: int) -> None:
         """COM_OBL_RC_ACT after the COM_FAIL_ACT_T hold (PX4's failsafe framework)."""
