@@ -19,10 +19,36 @@ from drivers.leica.client import TotalStationClient
 from drivers.microservo.client import MicroServoBus
 from drivers.rolling_base.client import RollingBaseClient
 from pipebotd.config.models import PipebotConfig
+from pipebotd.config.scenario import Scenario
 
 
 class DevicesNotReady(DriverError):
     """One or more devices did not come up in time; the message names them."""
+
+
+@dataclass(frozen=True)
+class Px4Geofence:
+    """PX4's own geofence: an inclusion polygon (north, east in m about home) and a ceiling."""
+
+    polygon_ne_m: tuple[tuple[float, float], ...]
+    max_height_m: float
+    """GF_MAX_VER_DIST: the most PX4 lets the vehicle climb above home."""
+    action: int
+    """GF_ACTION."""
+
+    @classmethod
+    def from_scenario(cls, cfg: PipebotConfig, scenario: Scenario) -> Px4Geofence | None:
+        """The scenario's workspace grown by ``autopilot.px4_geofence_margin_m``, in PX4's
+        local frame (NED about home, as :func:`drivers.autopilot.frames.enu_to_ned`)."""
+        ap = cfg.autopilot
+        if not ap.px4_geofence:
+            return None
+        lo, hi, home = scenario.workspace_min_e, scenario.workspace_max_e, scenario.home_e
+        m = ap.px4_geofence_margin_m
+        corners_e = [(lo[0] - m, lo[1] - m), (hi[0] + m, lo[1] - m), (hi[0] + m, hi[1] + m),
+                     (lo[0] - m, hi[1] + m)]  # fmt: skip
+        polygon = tuple((y - home[1], x - home[0]) for x, y in corners_e)  # ENU → NE
+        return cls(polygon, hi[2] + m - home[2], ap.px4_geofence_action)
 
 
 def _vec3(v: list[float]) -> tuple[float, float, float]:
@@ -36,10 +62,16 @@ class Devices:
     station: TotalStationClient
     herkulex: HerkulexBus
     micro: MicroServoBus
+    geofence: Px4Geofence | None = None
+    """Given to PX4 once the autopilot is ready, before anything arms."""
 
     @classmethod
     def from_config(
-        cls, cfg: PipebotConfig, publish: Publish, station_e: list[float] | None = None
+        cls,
+        cfg: PipebotConfig,
+        publish: Publish,
+        station_e: list[float] | None = None,
+        geofence: Px4Geofence | None = None,
     ) -> Devices:
         """``station_e``: the scenario's instrument position, used when the config has none."""
         ap = cfg.autopilot
@@ -105,6 +137,7 @@ class Devices:
                 reconnect_interval_s=ms.port.reconnect_interval_s,
                 probe_addr=ms.probe_id,
             ),
+            geofence=geofence,
         )
 
     def runners(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
@@ -120,7 +153,7 @@ class Devices:
     async def wait_connected(self, timeout_s: float) -> None:
         """All five up (the autopilot ready to arm, the station tracking); else name the rest."""
         waits: dict[str, Coroutine[Any, Any, None]] = {
-            "autopilot": self.autopilot.wait_ready(timeout_s),
+            "autopilot": self._autopilot_ready(timeout_s),
             "rolling-base": self.base.wait_connected(timeout_s),
             "total-station": self.station.wait_tracking(timeout_s),
             "herkulex": self.herkulex.wait_connected(timeout_s),
@@ -137,3 +170,10 @@ class Devices:
                 raise r
         if missing:
             raise DevicesNotReady(f"not ready after {timeout_s:.0f} s: " + "; ".join(missing))
+
+    async def _autopilot_ready(self, timeout_s: float) -> None:
+        """Ready to arm, and holding our geofence (uploaded, read back, compared)."""
+        await self.autopilot.wait_ready(timeout_s)
+        if self.geofence is not None:
+            g = self.geofence
+            await self.autopilot.set_geofence(g.polygon_ne_m, g.max_height_m, g.action)

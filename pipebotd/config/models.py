@@ -146,6 +146,15 @@ class Autopilot(Section):
     """EXTENDED_SYS_STATE rate asked for after Action is created (Action sets it to 1 Hz)."""
     record_mavlink: bool = True
     """Record every incoming MAVLink message through mavsdk's mavlink_direct plugin."""
+    px4_geofence: bool = True
+    """Before the mission, give PX4 the scenario's workspace as its own geofence (an inclusion
+    polygon and GF_MAX_VER_DIST), read it back and compare: PX4 then stops a breach even if
+    the daemon stalls. No-fly boxes stay the daemon's (PX4's exclusion zones have no floor)."""
+    px4_geofence_margin_m: NonNegative = 1.0
+    """PX4's fence lies this far outside the workspace, behind the daemon's own check (0.5 m)."""
+    px4_geofence_action: Literal[1, 2, 3, 5] = 5
+    """PX4's GF_ACTION on a breach: 1 warn, 2 hold, 3 return, 5 land (as the daemon's own
+    reaction: land where it is)."""
 
 
 class BaseControl(Section):

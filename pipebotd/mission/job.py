@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pipebotd.devices import Devices
+from pipebotd.devices import Devices, Px4Geofence
 from pipebotd.log import get_logger
 from pipebotd.mission.runner import MissionRunner, RunnerOptions
 from pipebotd.mission.task_manager import PlanError
@@ -57,7 +57,12 @@ async def mission_job(daemon: Daemon) -> int:
         console(
             f"inject a fault: {ctl} DEVICE KEY=VALUE [--for S]  (verbs: switches, unplug, world)"
         )
-    devices = Devices.from_config(cfg, daemon.bus.publish, list(daemon.scenario.total_station_e))
+    devices = Devices.from_config(
+        cfg,
+        daemon.bus.publish,
+        list(daemon.scenario.total_station_e),
+        Px4Geofence.from_scenario(cfg, daemon.scenario),
+    )
     try:
         runner = MissionRunner(
             cfg,
