@@ -65,6 +65,11 @@ class ByteEmulator:
         self.bytes_in = 0
         self._pending: set[asyncio.Task[None]] = set()
         self._wire: asyncio.Lock | None = None  # one reply on the wire at a time
+        self.line_baud: int | None = None
+        """The line speed the host set on its side of the port (bit/s), where the port can
+        tell (a pty: the slave's termios, see ``pipebotd.hil.pty``); ``None``: unknown, every
+        byte is taken as sent at the device's own speed. An emulator whose device listens at
+        another speed treats the bytes as line noise, as a UART at the wrong baud rate does."""
 
     def attach(self, write: Callable[[bytes], None] | None) -> None:
         """Connect (or with ``None`` disconnect) the emulator to its port's write side."""

@@ -117,6 +117,20 @@ EEP_RAM_OFFSET = 6
 """EEP address = RAM address + 6 for the mirrored registers."""
 EEP_READ_ONLY = range(0, 4)
 """EEP 0–3: model number and firmware version, read only."""
+
+EEP_BAUD_RATE = 4
+"""EEP 4: the line speed, a code from :data:`BAUD_RATES` (effective at the next REBOOT)."""
+
+BAUD_RATES: dict[int, int] = {
+    0x02: 666666,
+    0x03: 500000,
+    0x04: 400000,
+    0x07: 250000,
+    0x09: 200000,
+    0x10: 115200,
+    0x22: 57600,
+}
+"""EEP 4 code → bit/s, as the DRS-0101/0201 manual lists them (factory: 0x10, 115200)."""
 MAX_READ_LENGTH = MAX_SIZE - 11
 """Most register bytes one read ACK can carry (223 − header, addr, len, two status bytes)."""
 

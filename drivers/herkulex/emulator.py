@@ -42,6 +42,9 @@ Deliberate simplifications:
 * A read past the end of a map (the manual does not say what the servo answers) sets
   the register-range detail and answers zeros, cut to what one ACK can carry
   (212 bytes); a reply that cannot be encoded is counted in ``replies_unencodable``.
+* A servo at another baud rate than the host's line (``ServoSim.baud``, EEP 4; the port
+  reports the host's speed in ``line_baud``) hears nothing: the real one would see framing
+  errors and maybe set its garbage-check detail, which is not modelled.
 * Two servos given the same ID (two ROLLBACKs without the ID skip) both execute what is
   sent to that ID, but only one answers: the real chain would garble the two replies.
 """
@@ -56,8 +59,10 @@ from typing import Protocol
 
 from drivers.common.emulator import ByteEmulator, FaultSwitches
 from drivers.herkulex.codec import (
+    BAUD_RATES,
     BROADCAST_ID,
     DRS_0101,
+    EEP_BAUD_RATE,
     EEP_RAM_OFFSET,
     EEP_READ_ONLY,
     EEP_SIZE,
@@ -204,10 +209,17 @@ class ServoSim:
     pwm: int = 0
     time_s: float = 0.0
     initialised: bool = False
+    baud: int = 115200
+    """The line speed the servo listens and answers at: EEP 4 as of the last REBOOT (a servo
+    given here at another speed has that code in its EEP)."""
 
     def __post_init__(self) -> None:
         if not self.eep:
             self.eep = factory_eep(self.model, self.pid)
+            codes = {b: c for c, b in BAUD_RATES.items()}
+            if self.baud not in codes:
+                raise ValueError(f"servo {self.pid}: no HerkuleX baud code for {self.baud}")
+            self.eep[EEP_BAUD_RATE] = codes[self.baud]
         self.load_ram()
 
     def write_eep(self, addr: int, data: bytes) -> None:
@@ -220,6 +232,7 @@ class ServoSim:
 
     # --- registers
     def load_ram(self) -> None:
+        self.baud = BAUD_RATES.get(self.eep[EEP_BAUD_RATE], self.baud)
         self.ram[:] = bytes(RAM_SIZE)
         self.ram[0 : EEP_SIZE - EEP_RAM_OFFSET] = self.eep[EEP_RAM_OFFSET:EEP_SIZE]
         self.ram[Ram.TORQUE_CONTROL] = TorqueMode.FREE
@@ -486,14 +499,19 @@ class HerkulexEmulator(ByteEmulator):
             frame = bytes(data)
         super().send(frame)
 
+    def _listening(self) -> list[ServoSim]:
+        """The servos that hear the host: those at the line's speed (all, if it is unknown)."""
+        line = self.line_baud
+        return [s for s in self.chain if line is None or s.baud == line]
+
     def _targets(self, pid: int) -> list[ServoSim]:
-        return [s for s in self.chain if pid in (BROADCAST_ID, s.pid)]
+        return [s for s in self._listening() if pid in (BROADCAST_ID, s.pid)]
 
     def _handle(self, packet: Packet) -> None:
         targets = self._targets(packet.pid)
         # Jogs are addressed by the entries' IDs, whatever the packet's pID.
         if packet.cmd in (Command.I_JOG, Command.S_JOG):
-            targets = list(self.chain)
+            targets = self._listening()
         if not targets:
             return
         try:

@@ -30,6 +30,8 @@ _BAUDS = {
     1000000: termios.B1000000,
 }
 
+_SPEEDS = {code: baud for baud, code in _BAUDS.items()}
+
 
 class PtyPort:
     def __init__(self, name: str, emulator: ByteEmulator, directory: Path, baud: int) -> None:
@@ -72,8 +74,18 @@ class PtyPort:
         except OSError:
             return
         if data:
+            self.emulator.line_baud = self._host_baud(self._master)
             self.emulator.bytes_in += len(data)
             self.emulator.feed(data)
+
+    @staticmethod
+    def _host_baud(master: int) -> int | None:
+        """The speed the host set on the slave (Linux: the master's termios are the slave's)."""
+        try:
+            speed = termios.tcgetattr(master)[5]
+        except termios.error:
+            return None
+        return _SPEEDS.get(speed)
 
     def _write(self, data: bytes) -> None:
         if self._master is None:
