@@ -7,7 +7,7 @@ import fcntl
 import os
 import subprocess
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from pipebotd.hil.pty import PtyPort
 from pipebotd.hil.world import World
 from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
 from pipebotd.operator.server import OperatorServer
+from pipebotd.preflight import Check
 
 pytestmark = pytest.mark.hil  # emulators on ptys and UDP
 
@@ -227,8 +228,11 @@ class _Busy:
     async def status(self) -> OperatorStatus:
         return OperatorStatus(mode="RUNNING", phase_index=2, phase_count=14)
 
-    async def start(self) -> str:
+    async def start(self, overrides: Sequence[str] = ()) -> str:
         return ""
+
+    async def preflight(self) -> list[Check]:
+        return []
 
     async def pause(self) -> str:
         return ""

@@ -1,7 +1,8 @@
 """pipebotctl: the operator's command line for a running pipebotd.
 
     pipebotctl [--socket PATH] [--json] status
-    pipebotctl start | pause | resume | abort | return-home
+    pipebotctl preflight
+    pipebotctl start [--override CHECK]… | pause | resume | abort | return-home
     pipebotctl base-teleop --speed 0.05 --steering -10 --duration 2
 
 Exit codes: 0 done, 1 refused by the daemon (the reason is printed), 2 usage,
@@ -21,6 +22,7 @@ from typing import Any
 
 from pipebotd.config.models import Operator
 from pipebotd.operator.protocol import MAX_LINE_BYTES, OperatorStatus, encode
+from pipebotd.preflight import Check, blocking, format_table
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NOT_RUNNING, EXIT_PERMISSION, EXIT_NO_ANSWER = range(6)
 DEFAULT_SOCKET = Path(os.environ.get("PIPEBOT_SOCKET", str(Operator().socket)))
@@ -143,7 +145,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a reply")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sub.add_parser("status", help="phase, position, fix quality, battery and faults")
-    sub.add_parser("start", help="begin the mission (the service waits for this)")
+    sub.add_parser("preflight", help="the table of preflight checks, pass or fail")
+    s = sub.add_parser("start", help="begin the mission (the service waits for this)")
+    s.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="CHECK",
+        help="start although this preflight check fails (recorded); repeat for several",
+    )
     sub.add_parser("pause", help="hold in the air / stop the rollers and the arm")
     sub.add_parser("resume", help="continue the paused or held phase")
     sub.add_parser("abort", help="land here (or stay on the array) and disarm")
@@ -166,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     request: dict[str, Any] = {"id": next(_ids), "request": args.command}
     if args.command == "base-teleop":
         request |= {"speed": args.speed, "steering": args.steering, "duration": args.duration}
+    if args.command == "start" and args.override:
+        request["override"] = args.override
     try:
         reply = call(args.socket, request, args.timeout)
     except CtlError as exc:
@@ -185,6 +197,14 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f"pipebotctl: malformed status from pipebotd: {exc}", file=sys.stderr)
             return EXIT_NO_ANSWER
+    elif args.command == "preflight":
+        try:
+            checks = [Check(**c) for c in result.get("checks", [])]
+        except TypeError as exc:
+            print(f"pipebotctl: malformed preflight from pipebotd: {exc}", file=sys.stderr)
+            return EXIT_NO_ANSWER
+        print("\n".join(format_table(checks)))
+        return EXIT_OK if not blocking(checks) else EXIT_REFUSED
     else:
         print(result.get("message", "ok"))
     return EXIT_OK

@@ -8,7 +8,7 @@ refusals (``Rejected`` actions) into :class:`RequestRefused`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from typing import Protocol
 
 from pipebotd.mission.task_manager import (
@@ -21,8 +21,13 @@ from pipebotd.mission.task_manager import (
     Rejected,
     Start,
 )
-from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
+from pipebotd.operator.protocol import BaseTeleop, OperatorStatus, PreflightOverrideRecord
 from pipebotd.operator.server import RequestRefused
+from pipebotd.preflight import Check, blocking
+
+Preflight = Callable[[Sequence[str]], Awaitable[list[Check]]]
+"""Gathers the devices' readings and evaluates them (``pipebotd.preflight.evaluate``), with
+the given overrides applied."""
 
 
 class MissionControl(Protocol):
@@ -44,8 +49,17 @@ class MissionControl(Protocol):
 class TaskManagerHandler:
     """Implements :class:`pipebotd.operator.server.OperatorHandler`."""
 
-    def __init__(self, control: MissionControl) -> None:
+    def __init__(
+        self,
+        control: MissionControl,
+        preflight: Preflight | None = None,
+        record: Callable[[str, object], None] | None = None,
+    ) -> None:
         self.control = control
+        self._preflight = preflight
+        self._record = record
+        self.overrides_used: list[tuple[str, ...]] = []
+        """Each ``start`` that overrode failed checks: the names overridden."""
 
     def _submit(
         self, event: OperatorPause | OperatorResume | OperatorAbort | OperatorReturnHome
@@ -59,8 +73,35 @@ class TaskManagerHandler:
     async def status(self) -> OperatorStatus:
         return self.control.status()
 
-    async def start(self) -> str:
-        """Begin the mission (the daemon on the robot waits for this; the dry-run starts)."""
+    async def preflight(self) -> list[Check]:
+        if self._preflight is None:
+            raise RequestRefused("this daemon has no preflight check configured")
+        return await self._preflight(())
+
+    async def start(self, overrides: Sequence[str] = ()) -> str:
+        """Begin the mission (the daemon on the robot waits for this; the dry-run starts).
+
+        With a preflight configured, every failed check must be overridden by name; the
+        overrides used are recorded (``operator/preflight-override``) before the start."""
+        if self._preflight is not None:
+            checks = await self._preflight(overrides)
+            failed = blocking(checks)
+            if failed:
+                names = ", ".join(f"{c.name} ({c.value}; expected {c.expected})" for c in failed)
+                raise RequestRefused(f"preflight fails: {names}; fix it or start --override NAME")
+            used = tuple(c.name for c in checks if c.overridden)
+            detail = [
+                f"{c.name}: {c.value} (expected {c.expected})" for c in checks if c.overridden
+            ]
+            unknown = sorted(set(overrides) - {c.name for c in checks})
+            if unknown:
+                raise RequestRefused(f"no preflight check named {', '.join(unknown)}")
+            if used:
+                self.overrides_used.append(used)
+                if self._record is not None:
+                    self._record(
+                        "operator/preflight-override", PreflightOverrideRecord(overridden=detail)
+                    )
         for a in self.control.submit(Start()):
             if isinstance(a, Rejected):
                 raise RequestRefused(a.reason)

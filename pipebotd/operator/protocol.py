@@ -20,7 +20,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pipebotd.bus import Message
 
-REQUESTS = ("status", "pause", "resume", "abort", "return-home", "base-teleop", "start")
+REQUESTS = (
+    "status",
+    "pause",
+    "resume",
+    "abort",
+    "return-home",
+    "base-teleop",
+    "start",
+    "preflight",
+)
 MAX_LINE_BYTES = 4096
 
 
@@ -47,6 +56,8 @@ class Request(BaseModel):
     request: str
     id: Any = None
     teleop: BaseTeleop | None = None
+    overrides: tuple[str, ...] = ()
+    """``start``: preflight checks the operator overrides by name (recorded with the request)."""
 
 
 class OperatorStatus(Message):
@@ -79,6 +90,13 @@ class OperatorRequestRecord(Message):
     connection: int
     peer_uid: int | None
     line: str
+
+
+class PreflightOverrideRecord(Message):
+    """Recorded on ``operator/preflight-override``: a start that overrode failed checks."""
+
+    overridden: list[str]
+    """The failed checks' names, with what each read: ``name: value (expected …)``."""
 
 
 class OperatorReplyRecord(Message):
@@ -116,6 +134,11 @@ def parse_request(line: bytes | str) -> Request:
                 for e in exc.errors()
             )
             raise ProtocolError(f"bad base-teleop parameters: {problems}") from exc
+    elif name == "start" and set(params) <= {"override"}:
+        names = params.get("override", [])
+        if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+            raise ProtocolError("bad start parameters: override is a list of check names")
+        return Request(request=name, id=obj.get("id"), overrides=tuple(names))
     elif params:
         raise ProtocolError(f"{name} takes no parameters (got {', '.join(sorted(params))})")
     return Request(request=name, id=obj.get("id"), teleop=teleop)

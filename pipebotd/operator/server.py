@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import grp
 import itertools
 import json
@@ -44,7 +45,7 @@ import socket
 import stat
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -63,6 +64,7 @@ from pipebotd.operator.protocol import (
     encode,
     parse_request,
 )
+from pipebotd.preflight import Check, blocking
 
 log = structlog.get_logger(__name__)
 
@@ -87,7 +89,9 @@ class OperatorHandler(Protocol):
 
     async def status(self) -> OperatorStatus: ...
 
-    async def start(self) -> str: ...
+    async def start(self, overrides: Sequence[str] = ()) -> str: ...
+
+    async def preflight(self) -> list[Check]: ...
 
     async def pause(self) -> str: ...
 
@@ -538,7 +542,16 @@ class OperatorServer:
                 status = await h.status()
                 return json.loads(status.model_dump_json())  # type: ignore[no-any-return]
             case "start":
-                message = await h.start()
+                message = await h.start(req.overrides)
+            case "preflight":
+                checks = await h.preflight()
+                failed = blocking(checks)
+                return {
+                    "checks": [dataclasses.asdict(c) for c in checks],
+                    "message": "all checks pass"
+                    if not failed
+                    else f"{len(failed)} check(s) fail: {', '.join(c.name for c in failed)}",
+                }
             case "pause":
                 message = await h.pause()
             case "resume":

@@ -1,0 +1,149 @@
+"""Preflight: every check fails once from the readings, passes otherwise; the operator hook."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import pytest
+from mission_plans import inspection_plan
+
+from pipebotd.mission import task_manager as tm
+from pipebotd.operator import ctl
+from pipebotd.operator.handler import TaskManagerHandler
+from pipebotd.operator.protocol import BaseTeleop, OperatorStatus, PreflightOverrideRecord
+from pipebotd.operator.server import OperatorServer
+from pipebotd.operator.status import mission_status
+from pipebotd.preflight import Check, Readings, ServoReport, blocking, evaluate, format_table
+
+GOOD_PARAMS: dict[str, int | float | None] = {
+    "EKF2_EV_CTRL": 15,
+    "EKF2_HGT_REF": 3,
+    "COM_OF_LOSS_T": 1.0,
+    "COM_OBL_RC_ACT": 5,
+    "NAV_RCL_ACT": 2,
+    "NAV_DLL_ACT": 2,
+    "COM_DL_LOSS_T": 10,
+    "GF_ACTION": 3,
+    "GF_MAX_HOR_DIST": 60.0,
+    "GF_MAX_VER_DIST": 12.0,
+}
+
+GOOD = Readings(
+    devices={"herkulex": None, "microservo": None, "rolling-base": None, "autopilot": None},
+    battery_voltage_v=24.6,
+    min_battery_voltage_v=22.2,
+    fix_quality="good",
+    station_setup_m=(0.0, 0.0, 0.0),
+    position_e=(0.1, -0.1, 0.2),
+    home_e=(0.0, 0.0, 0.2),
+    servos=(ServoReport("elbow", 3, (), 64, 222, 1.30, 1.31),),
+    base_state="disabled",
+    params=GOOD_PARAMS,
+    free_disk_bytes=5 << 30,
+    min_free_disk_bytes=1 << 30,
+    wall_clock_s=time.time(),
+    clock_floor_s=time.time() - 3600,
+)
+
+BAD: list[tuple[str, dict[str, object]]] = [
+    ("device:autopilot", {"devices": {**GOOD.devices, "autopilot": "no HEARTBEAT in 5 s"}}),
+    ("battery", {"battery_voltage_v": 21.9}),
+    ("battery", {"battery_voltage_v": None}),
+    ("station:fix", {"fix_quality": "degraded"}),
+    ("station:setup", {"station_setup_m": (12.0, 0.0, 0.0)}),
+    ("station:at-home", {"position_e": (3.0, 0.0, 0.2)}),
+    ("arm:elbow", {"servos": (ServoReport("elbow", 3, ("OVERLOAD",), 64, 222, 1.3, 1.3),)}),
+    ("arm:elbow", {"servos": (ServoReport("elbow", 3, (), 64, 222, 0.8, 1.3),)}),
+    ("arm:elbow", {"servos": (ServoReport("elbow", 3, (), 230, 222, 1.3, 1.3),)}),
+    ("base:estop", {"base_state": "estop"}),
+    ("px4:EKF2_EV_CTRL", {"params": {**GOOD_PARAMS, "EKF2_EV_CTRL": 4}}),
+    ("px4:EKF2_HGT_REF", {"params": {**GOOD_PARAMS, "EKF2_HGT_REF": 0}}),
+    ("px4:COM_OF_LOSS_T", {"params": {**GOOD_PARAMS, "COM_OF_LOSS_T": 5.0}}),
+    ("px4:COM_OBL_RC_ACT", {"params": {**GOOD_PARAMS, "COM_OBL_RC_ACT": 2}}),
+    ("px4:NAV_RCL_ACT", {"params": {**GOOD_PARAMS, "NAV_RCL_ACT": 0}}),
+    ("px4:NAV_DLL_ACT", {"params": {**GOOD_PARAMS, "NAV_DLL_ACT": None}}),
+    ("px4:GF_ACTION", {"params": {**GOOD_PARAMS, "GF_ACTION": 0}}),
+    ("px4:GF_MAX_HOR_DIST", {"params": {**GOOD_PARAMS, "GF_MAX_HOR_DIST": 0.0}}),
+    ("disk", {"free_disk_bytes": 100 << 20}),
+    ("clock", {"wall_clock_s": 1e9}),
+]
+
+
+def test_all_pass_on_good_readings() -> None:
+    checks = evaluate(GOOD)
+    assert blocking(checks) == [], format_table(checks)
+    assert format_table(checks)[-1] == "preflight: all checks pass"
+
+
+@pytest.mark.parametrize(("name", "change"), BAD, ids=[f"{n}-{i}" for i, (n, _) in enumerate(BAD)])
+def test_each_check_fails_alone(name: str, change: dict[str, object]) -> None:
+    checks = evaluate(dataclasses.replace(GOOD, **change))  # type: ignore[arg-type]
+    assert [c.name for c in blocking(checks)] == [name]
+    assert [c.name for c in blocking(evaluate(dataclasses.replace(GOOD, **change), [name]))] == []  # type: ignore[arg-type]
+
+
+class Control:
+    """The runner's side, minus the devices: the real task manager."""
+
+    def __init__(self) -> None:
+        cfg = tm.TaskConfig()
+        self.state = tm.initial_state(tm.build_phases(inspection_plan(2), cfg), cfg)
+
+    def submit(self, event: tm.Event) -> Sequence[tm.Action]:
+        self.state, out = tm.step(self.state, event)
+        return out
+
+    def status(self) -> OperatorStatus:
+        return mission_status(self.state)
+
+    def describe(self) -> str:
+        return tm.describe(self.state)
+
+    async def base_teleop(self, teleop: BaseTeleop) -> str:
+        return ""
+
+
+async def test_start_refuses_until_the_failed_check_is_overridden(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    readings = dataclasses.replace(GOOD, base_state="estop")
+
+    async def preflight(overrides: Sequence[str]) -> list[Check]:
+        return evaluate(readings, overrides)
+
+    control = Control()
+    records: list[tuple[str, object]] = []
+    sock = Path("/tmp") / f"pf-{id(control)}.sock"
+    handler = TaskManagerHandler(control, preflight, lambda t, m: records.append((t, m)))
+    async with OperatorServer(sock, handler, lambda t, m: None, group=None):
+        base = ["--socket", str(sock)]
+        assert await _ctl([*base, "preflight"]) == ctl.EXIT_REFUSED
+        out = capsys.readouterr().out
+        assert "base:estop" in out and "FAIL" in out and "1 check(s) fail: base:estop" in out
+        assert await _ctl([*base, "start"]) == ctl.EXIT_REFUSED
+        assert "preflight fails: base:estop (estop; expected not estop)" in capsys.readouterr().err
+        assert control.state.mode is tm.Mode.IDLE
+        assert await _ctl([*base, "start", "--override", "base:estop"]) == ctl.EXIT_OK
+        assert control.state.mode is tm.Mode.RUNNING
+    assert handler.overrides_used == [("base:estop",)]
+    assert records == [
+        (
+            "operator/preflight-override",
+            PreflightOverrideRecord(overridden=["base:estop: estop (expected not estop)"]),
+        )
+    ]
+
+
+async def _ctl(argv: list[str]) -> int:
+    return await asyncio.to_thread(ctl.main, argv)
+
+
+def test_preflight_reply_round_trips_through_json() -> None:
+    checks = evaluate(GOOD)
+    wire = json.loads(json.dumps([dataclasses.asdict(c) for c in checks]))
+    assert [Check(**c) for c in wire] == checks
