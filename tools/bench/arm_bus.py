@@ -83,7 +83,7 @@ class _Physics:
 async def _with_chain(
     directory: Path, baud: int, body: Callable[[PtyPort], Awaitable[T]], paced: bool = False
 ) -> T:
-    emu = HerkulexEmulator([ServoSim(i, f"j{i}") for i in IDS])
+    emu = HerkulexEmulator([ServoSim(i, f"j{i}", baud=baud) for i in IDS])
     if paced:
         # Emulate the UART: each reply waits for the wire time of its request and
         # itself, plus a third of the S_JOG's (which has no reply of its own).
