@@ -95,8 +95,19 @@ class ServoReport:
     temperature: float
     """In the servo's own unit (HerkuleX: ADC counts; micro-servo boards: flag only)."""
     max_temperature: float
-    position_rad: float
-    rest_rad: float
+    position: float
+    rest: float
+    tolerance: float
+    """How far from ``rest`` is still at rest (in ``unit``)."""
+    unit: Literal["rad", "m"] = "rad"
+
+    def away(self) -> str:
+        d = abs(self.position - self.rest)
+        return f"{math.degrees(d):.1f}°" if self.unit == "rad" else f"{d * 1000:.1f} mm"
+
+    def allowed(self) -> str:
+        t = self.tolerance
+        return f"{math.degrees(t):.1f}°" if self.unit == "rad" else f"{t * 1000:.0f} mm"
 
 
 @dataclass(frozen=True)
@@ -114,7 +125,6 @@ class Readings:
     """The scenario's home, where the robot stands before take-off."""
     home_tolerance_m: float = 0.5
     servos: Sequence[ServoReport] = ()
-    rest_tolerance_rad: float = 0.05
     base_state: str | None = None
     params: Mapping[str, ParamValue | None] = field(default_factory=dict)
     free_disk_bytes: int | None = None
@@ -174,14 +184,14 @@ def evaluate(r: Readings, overrides: Iterable[str] = ()) -> list[Check]:
                 )
             )
     for s in r.servos:
-        away = abs(s.position_rad - s.rest_rad)
+        at_rest = abs(s.position - s.rest) <= s.tolerance
         checks.append(
             Check(
                 f"arm:{s.joint}",
-                not s.errors and away <= r.rest_tolerance_rad and s.temperature < s.max_temperature,
-                f"{', '.join(s.errors) or 'no errors'}; {math.degrees(away):.1f}° from rest; "
+                not s.errors and at_rest and s.temperature < s.max_temperature,
+                f"{', '.join(s.errors) or 'no errors'}; {s.away()} from rest; "
                 f"temp {_fmt(s.temperature)}/{_fmt(s.max_temperature)}",
-                f"no errors, ≤ {math.degrees(r.rest_tolerance_rad):.1f}° from rest, below limit",
+                f"no errors, ≤ {s.allowed()} from rest, below limit",
             )
         )
     checks.append(

@@ -199,7 +199,10 @@ async def test_autopilot_info(tmp_path: Path, paper_scenario: Scenario, udp_port
     guidance = Guidance()
     airframe = Hexarotor(world, guidance)
     world.add(airframe)
-    px4 = Px4Emulator(("127.0.0.1", udp_port), airframe, guidance, heartbeat_hz=5.0)
+    px4 = Px4Emulator(
+        ("127.0.0.1", udp_port), airframe, guidance, heartbeat_hz=5.0, params={"NAV_DLL_ACT": 0.0}
+    )
+    del px4.params["GF_ACTION"]  # a PX4 without that parameter
     task = asyncio.create_task(px4.run())
     try:
         code, out = await dev(
@@ -215,8 +218,10 @@ async def test_autopilot_info(tmp_path: Path, paper_scenario: Scenario, udp_port
         assert out.lines[0].startswith("autopilot   PX4 v1.15.0 official")
         rows = {line.split()[0]: line for line in out.lines[3:]}
         assert rows["COM_OF_LOSS_T"].split()[1] == "1" and "pass" in rows["COM_OF_LOSS_T"]
-        assert "2 or 3" in rows["NAV_DLL_ACT"] and "pass" in rows["NAV_DLL_ACT"]
-        assert "not reported" in rows["EKF2_EV_CTRL"]  # not in the emulator's table yet
+        assert rows["EKF2_EV_CTRL"].split()[1:5] == ["15", "bits", "0x3", "set"]
+        assert "pass" in rows["EKF2_EV_CTRL"]
+        assert rows["NAV_DLL_ACT"].split()[1] == "0" and "FAIL" in rows["NAV_DLL_ACT"]
+        assert "not reported" in rows["GF_ACTION"] and "FAIL" in rows["GF_ACTION"]
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)

@@ -12,6 +12,9 @@ from pathlib import Path
 import pytest
 from mission_plans import inspection_plan
 
+from pipebotd.app import Daemon
+from pipebotd.bus import Subscription
+from pipebotd.hil.launcher import HilControl
 from pipebotd.mission import task_manager as tm
 from pipebotd.operator import ctl
 from pipebotd.operator.handler import TaskManagerHandler
@@ -19,6 +22,9 @@ from pipebotd.operator.protocol import BaseTeleop, OperatorStatus, PreflightOver
 from pipebotd.operator.server import OperatorServer
 from pipebotd.operator.status import mission_status
 from pipebotd.preflight import Check, Readings, ServoReport, blocking, evaluate, format_table
+from tests.conftest import ROOT
+from tests.mission_rig import compact_config, hil_process, run_mission, wait_phase, wait_topic
+from tests.waiting import wait_until
 
 GOOD_PARAMS: dict[str, int | float | None] = {
     "EKF2_EV_CTRL": 15,
@@ -41,7 +47,10 @@ GOOD = Readings(
     station_setup_m=(0.0, 0.0, 0.0),
     position_e=(0.1, -0.1, 0.2),
     home_e=(0.0, 0.0, 0.2),
-    servos=(ServoReport("elbow", 3, (), 64, 222, 1.30, 1.31),),
+    servos=(
+        ServoReport("elbow", 3, (), 64, 222, 1.30, 1.31, 0.05),
+        ServoReport("linear_guide", 3, (), 0, 1, 0.004, 0.0, 0.01, "m"),
+    ),
     base_state="disabled",
     params=GOOD_PARAMS,
     free_disk_bytes=5 << 30,
@@ -57,10 +66,14 @@ BAD: list[tuple[str, dict[str, object]]] = [
     ("station:fix", {"fix_quality": "degraded"}),
     ("station:setup", {"station_setup_m": (12.0, 0.0, 0.0)}),
     ("station:at-home", {"position_e": (3.0, 0.0, 0.2)}),
-    ("arm:elbow", {"servos": (ServoReport("elbow", 3, ("OVERLOAD",), 64, 222, 1.3, 1.3),)}),
-    ("arm:elbow", {"servos": (ServoReport("elbow", 3, (), 64, 222, 0.8, 1.3),)}),
-    ("arm:elbow", {"servos": (ServoReport("elbow", 3, (), 230, 222, 1.3, 1.3),)}),
+    ("arm:elbow", {"servos": (ServoReport("elbow", 3, ("OVERLOAD",), 64, 222, 1.3, 1.3, 0.05),)}),
+    ("arm:elbow", {"servos": (ServoReport("elbow", 3, (), 64, 222, 0.8, 1.3, 0.05),)}),
+    ("arm:elbow", {"servos": (ServoReport("elbow", 3, (), 230, 222, 1.3, 1.3, 0.05),)}),
     ("base:estop", {"base_state": "estop"}),
+    (
+        "arm:linear_guide",
+        {"servos": (ServoReport("linear_guide", 3, (), 0, 1, 0.02, 0, 0.01, "m"),)},
+    ),
     ("px4:EKF2_EV_CTRL", {"params": {**GOOD_PARAMS, "EKF2_EV_CTRL": 4}}),
     ("px4:EKF2_HGT_REF", {"params": {**GOOD_PARAMS, "EKF2_HGT_REF": 0}}),
     ("px4:COM_OF_LOSS_T", {"params": {**GOOD_PARAMS, "COM_OF_LOSS_T": 5.0}}),
@@ -77,6 +90,8 @@ BAD: list[tuple[str, dict[str, object]]] = [
 def test_all_pass_on_good_readings() -> None:
     checks = evaluate(GOOD)
     assert blocking(checks) == [], format_table(checks)
+    guide = next(c for c in checks if c.name == "arm:linear_guide")
+    assert guide.value == "no errors; 4.0 mm from rest; temp 0/1", guide
     assert format_table(checks)[-1] == "preflight: all checks pass"
 
 
@@ -147,3 +162,57 @@ def test_preflight_reply_round_trips_through_json() -> None:
     checks = evaluate(GOOD)
     wire = json.loads(json.dumps([dataclasses.asdict(c) for c in checks]))
     assert [Check(**c) for c in wire] == checks
+
+
+SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
+
+
+def _preflight(sock: Path) -> dict[str, Check]:
+    reply = ctl.call(sock, {"request": "preflight"}, 10.0)
+    assert reply["ok"], reply
+    return {c["name"]: Check(**c) for c in reply["result"]["checks"]}
+
+
+@pytest.mark.hil
+async def test_dry_run_preflight_passes_fails_through_a_fault_and_start_overrides_it(
+    tmp_path: Path,
+) -> None:
+    """The daemon's own preflight against the emulators: all pass; the prism hidden from the
+    station fails the fix; start refuses, then starts with that check overridden."""
+    seen: dict[str, object] = {}
+
+    async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
+        sock = tmp_path / "rec" / "operator.sock"
+        with daemon.bus.subscribe("daemon/status", maxsize=100) as st:
+            await wait_topic(st, "daemon/status", lambda s: s.state == "ready")
+        checks = await asyncio.to_thread(_preflight, sock)
+        seen["first"] = checks
+        await control.request({"cmd": "world", "set": {"prism_blocked": True}})
+
+        async def fix_fails() -> dict[str, Check] | None:
+            c = await asyncio.to_thread(_preflight, sock)
+            return c if not c["station:fix"].ok else None
+
+        seen["blocked"] = await wait_until(fix_fails, 20.0, message="station:fix fails")
+        seen["refused"] = await asyncio.to_thread(ctl.main, ["--socket", str(sock), "start"])
+        failed = [c.name for c in blocking((await asyncio.to_thread(_preflight, sock)).values())]
+        seen["overridden"] = failed
+        argv = ["--socket", str(sock), "start"] + [a for n in failed for a in ("--override", n)]
+        seen["started"] = await asyncio.to_thread(ctl.main, argv)
+        await control.request({"cmd": "world", "set": {"prism_blocked": False}})
+        await wait_phase(feed, "takeoff")
+        await asyncio.to_thread(ctl.main, ["--socket", str(sock), "abort"])
+
+    cfg = compact_config(tmp_path, autostart=False)
+    async with hil_process(SCENARIO, tmp_path) as (ports, control):
+        run = await run_mission(cfg, ports, control, tmp_path, script)
+    first = seen["first"]
+    assert isinstance(first, dict)
+    assert blocking(first.values()) == [], format_table(list(first.values()))
+    assert {"device:autopilot", "arm:elbow", "arm:linear_guide", "px4:EKF2_EV_CTRL"} <= set(first)
+    assert seen["refused"] == ctl.EXIT_REFUSED and seen["started"] == ctl.EXIT_OK
+    assert "station:fix" in seen["overridden"]  # type: ignore[operator]
+    records = run.messages("operator/preflight-override")
+    assert len(records) == 1
+    assert any(o.startswith("station:fix: ") for o in records[0]["overridden"]), records
+    assert run.complete()

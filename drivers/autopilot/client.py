@@ -34,7 +34,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
@@ -43,6 +43,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.exceptions import MavsdkError
 from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
@@ -349,6 +350,7 @@ class AutopilotLink:
         self._offboard: Any = None
         self._telemetry: Any = None
         self._mocap: Any = None
+        self._param: Any = None
         self._changed = _Changed()
         self._setpoint: _Setpoint | None = None
         self._setpoint_fresh = asyncio.Event()
@@ -373,6 +375,9 @@ class AutopilotLink:
         """Samples lost because the loop fell behind MAVSDK's thread by a whole inbox."""
         self._calls = BlockingCalls(name="mavsdk-call")
         """MAVSDK's blocking calls: never on the default executor (see ``blocking.py``)."""
+        self._param_calls = BlockingCalls(max_threads=1, name="mavsdk-param")
+        """Parameter reads on a thread of their own: one MAVSDK is still retrying (a name
+        the autopilot does not have) never holds a thread the flight commands need."""
 
     # ---- state ------------------------------------------------------------------------------
 
@@ -453,6 +458,7 @@ class AutopilotLink:
                     self._event("closed", f"link to {self.url} closed")
                 self._ready.clear()
                 self._action = self._offboard = self._telemetry = self._mocap = None
+                self._param = None
                 self._mavsdk = None
                 mavsdk.destroy()
 
@@ -461,6 +467,7 @@ class AutopilotLink:
         self._telemetry = TelemetryAsync(system)
         self._offboard = OffboardAsync(system)
         self._mocap = MocapAsync(system)
+        self._param = ParamAsync(system)
         tel = self._telemetry
         self._set_connected(True)
         self._event("connected", f"autopilot on {self.url}")
@@ -884,6 +891,38 @@ class AutopilotLink:
             self._event("watchdog_hold_failed", str(exc), "error")
 
     # ---- external position ------------------------------------------------------------------
+
+    async def read_params(
+        self, names: Iterable[str], timeout_s: float
+    ) -> dict[str, int | float | None]:
+        """PX4 parameters by name, integers as ``int``, for the preflight check.
+
+        Each name is asked as an integer, then (MAVSDK answering WRONG_TYPE) as a float. A
+        name not read by ``timeout_s`` after the call (the autopilot lacks it: MAVSDK retries
+        it until its own timeout) is None, and so is every name after it.
+        """
+        out: dict[str, int | float | None] = dict.fromkeys(names)
+        param = self._param
+        if param is None or not self._connected:
+            raise AutopilotNotConnected("read_params: autopilot not connected")
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        for name in out:
+            for getter in ("get_param_int", "get_param_float"):
+                left = deadline - loop.time()
+                if left <= 0:
+                    return out
+                try:
+                    value = await self._param_calls.call(_method(param, getter, name), left)
+                except (TimeoutError, CallsExhausted):
+                    return out
+                except MavsdkError as exc:
+                    if getattr(getattr(exc, "result", None), "name", "") == "WRONG_TYPE":
+                        continue
+                    break  # not found, or the link failed: this name stays None
+                out[name] = int(value) if getter == "get_param_int" else float(value)
+                break
+        return out
 
     async def send_external_position(
         self,

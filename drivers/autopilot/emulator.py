@@ -176,6 +176,14 @@ DEFAULT_PARAMS: dict[str, float] = {
     "BAT_LOW_THR": 0.15,
     "BAT_CRIT_THR": 0.07,
     "MPC_XY_CRUISE": 2.0,
+    # set as docs/deploy.md asks (pipebotd.preflight.PX4_EXPECTED); not modelled otherwise
+    "EKF2_EV_CTRL": 15.0,
+    "EKF2_HGT_REF": 3.0,
+    "COM_OBL_RC_ACT": 5.0,
+    "NAV_RCL_ACT": 2.0,
+    "GF_ACTION": 3.0,
+    "GF_MAX_HOR_DIST": 80.0,
+    "GF_MAX_VER_DIST": 15.0,
 }
 """PX4 parameters the model uses, all REAL32.
 

@@ -376,6 +376,23 @@ class Operator(Section):
         return v
 
 
+class Preflight(Section):
+    """What ``pipebotctl preflight`` holds the readings to (``pipebotd.preflight``)."""
+
+    min_battery_v: Positive = 22.8
+    """The flight pack at rest before take-off (6S: 3.8 V a cell)."""
+    home_tolerance_m: Positive = 0.5
+    """The measured position must be this close (horizontally) to the scenario's home."""
+    rest_tolerance_deg: Positive = 3.0
+    """Each arm joint this close to its rest pose (``arm_control.rest_pose_deg``)."""
+    rest_tolerance_m: Positive = 0.01
+    """The linear guide this close to its rest (0, the midpoint)."""
+    min_free_disk_bytes: Annotated[int, Field(ge=0)] = 1 << 30
+    """Free space in the recorder's directory for one mission's recording."""
+    deadline_s: Annotated[float, Field(gt=0, le=4.5)] = 3.5
+    """All readings are gathered within this (the operator socket answers within 5 s)."""
+
+
 class Watchdog(Section):
     enabled: bool = True
     loop_lag_warn_s: Positive = 0.05
@@ -394,4 +411,5 @@ class PipebotConfig(Section):
     recorder: Recorder = Recorder()
     logging: Logging = Logging()
     operator: Operator = Operator()
+    preflight: Preflight = Preflight()
     watchdog: Watchdog = Watchdog()

@@ -92,7 +92,8 @@ async def read_info(bus: HerkulexBus, sid: int) -> ServoInfo:
     power = (await bus.read_ram(sid, Ram.VOLTAGE, 2)).data
     limit = (await bus.read_ram(sid, Ram.MAX_TEMPERATURE, 1)).data[0]
     torque = (await bus.read_ram(sid, Ram.TORQUE_CONTROL, 1)).data[0]
-    bus.models[sid] = MODELS.get(model, bus.model(sid))
+    if sid not in bus.models and model in MODELS:  # a configured model stays as configured
+        bus.models[sid] = MODELS[model]
     position = await bus.read_position(sid)
     return ServoInfo(
         servo_id=sid,

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from pipebotd.devices import Devices
 from pipebotd.log import get_logger
+from pipebotd.mission.preflight_readings import PreflightGatherer
 from pipebotd.mission.runner import MissionRunner, RunnerOptions
 from pipebotd.mission.task_manager import PlanError
 from pipebotd.operator.handler import TaskManagerHandler
@@ -27,6 +28,16 @@ if TYPE_CHECKING:
     from pipebotd.app import Daemon
 
 log = get_logger("pipebotd.mission")
+
+
+def _preflight(daemon: Daemon, devices: Devices) -> PreflightGatherer:
+    """``pipebotctl preflight``, and the checks ``start`` must pass (or override)."""
+    directory = daemon.options.record_dir or daemon.config.recorder.directory
+
+    def current() -> list[str]:
+        return list(daemon.recorder.stats.files) if daemon.recorder is not None else []
+
+    return PreflightGatherer(devices, daemon.config, daemon.scenario, directory, current)
 
 
 def console(line: str) -> None:
@@ -85,7 +96,7 @@ async def mission_job(daemon: Daemon) -> int:
         socket_path = daemon.options.record_dir / "operator.sock"
     server = OperatorServer(
         socket_path,
-        TaskManagerHandler(runner),
+        TaskManagerHandler(runner, _preflight(daemon, devices), daemon.bus.publish),
         daemon.bus.publish,
         group=op.group or None,
         mode=op.mode,
