@@ -177,8 +177,9 @@ def _preflight(sock: Path) -> dict[str, Check]:
 async def test_dry_run_preflight_passes_fails_through_a_fault_and_start_overrides_it(
     tmp_path: Path,
 ) -> None:
-    """The daemon's own preflight against the emulators: all pass; the prism hidden from the
-    station fails the fix; start refuses, then starts with that check overridden."""
+    """The daemon's own preflight against the emulators: all pass; a silent HerkuleX chain
+    and the prism hidden from the station each fail their check through the
+    emulators' switches; start refuses, then starts with the failed checks overridden."""
     seen: dict[str, object] = {}
 
     async def script(daemon: Daemon, feed: Subscription, control: HilControl) -> None:
@@ -187,13 +188,24 @@ async def test_dry_run_preflight_passes_fails_through_a_fault_and_start_override
             await wait_topic(st, "daemon/status", lambda s: s.state == "ready")
         checks = await asyncio.to_thread(_preflight, sock)
         seen["first"] = checks
+
+        async def until(name: str, ok: bool) -> dict[str, Check]:
+            async def check() -> dict[str, Check] | None:
+                c = await asyncio.to_thread(_preflight, sock)
+                return c if c[name].ok is ok else None
+
+            return await wait_until(check, 20.0, message=f"{name} {'passes' if ok else 'fails'}")
+
+        # (a low battery is not among them: the task manager keeps it and refuses start)
+        for device, switch, name in (("herkulex", "silent", "device:herkulex"),):
+            fault = {"cmd": "fault", "device": device, "set": {switch: True}}
+            await control.request(fault)
+            failed = await until(name, ok=False)
+            seen[name] = [c.name for c in blocking(failed.values())]
+            await control.request(fault | {"set": {switch: False}})
+            await until(name, ok=True)
         await control.request({"cmd": "world", "set": {"prism_blocked": True}})
-
-        async def fix_fails() -> dict[str, Check] | None:
-            c = await asyncio.to_thread(_preflight, sock)
-            return c if not c["station:fix"].ok else None
-
-        seen["blocked"] = await wait_until(fix_fails, 20.0, message="station:fix fails")
+        seen["blocked"] = await until("station:fix", ok=False)
         seen["refused"] = await asyncio.to_thread(ctl.main, ["--socket", str(sock), "start"])
         failed = [c.name for c in blocking((await asyncio.to_thread(_preflight, sock)).values())]
         seen["overridden"] = failed
@@ -210,6 +222,7 @@ async def test_dry_run_preflight_passes_fails_through_a_fault_and_start_override
     assert isinstance(first, dict)
     assert blocking(first.values()) == [], format_table(list(first.values()))
     assert {"device:autopilot", "arm:elbow", "arm:linear_guide", "px4:EKF2_EV_CTRL"} <= set(first)
+    assert "device:herkulex" in seen["device:herkulex"]  # type: ignore[operator]
     assert seen["refused"] == ctl.EXIT_REFUSED and seen["started"] == ctl.EXIT_OK
     assert "station:fix" in seen["overridden"]  # type: ignore[operator]
     records = run.messages("operator/preflight-override")
