@@ -308,3 +308,17 @@ async def test_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     code, _ = await dev(tmp_path, "--config", "config/dry-run.toml", "base", "ping")
     assert code == cli.EXIT_DEVICE
     assert "the dry-run's emulator): pass --port" in capsys.readouterr().err
+
+
+def test_the_command_line_entry_point() -> None:
+    usage = subprocess.run(
+        [sys.executable, "-m", "pipebotd.dev.cli", "herkulex"], capture_output=True, text=True
+    )
+    assert usage.returncode == cli.EXIT_USAGE and "required: COMMAND" in usage.stderr
+    missing = subprocess.run(
+        [sys.executable, "-m", "pipebotd.dev.cli", "--config", "/nonexistent.toml", "base", "ping"],
+        capture_output=True,
+        text=True,
+    )
+    assert missing.returncode == cli.EXIT_DEVICE
+    assert missing.stderr.count("\n") == 1 and missing.stderr.startswith("pipebot-dev: ")

@@ -32,7 +32,7 @@ from drivers.common.errors import DriverError
 from drivers.leica.client import TotalStationClient
 from drivers.leica.codec import GeoComCodecError
 from drivers.rolling_base.client import RollingBaseClient
-from pipebotd.config.loader import load_config
+from pipebotd.config.loader import ConfigError, load_config
 from pipebotd.config.models import Operator, PipebotConfig, SerialPort
 from pipebotd.dev import autopilot as ap
 from pipebotd.dev import base, herkulex, microservo, station
@@ -124,6 +124,8 @@ def _port(args: argparse.Namespace) -> tuple[str, int]:
             raise DevError(f"no --port given and no config at {path} (--config PATH)")
         try:
             config = load_config(path)
+        except ConfigError as exc:
+            raise DevError(exc.problems[0] if exc.problems else str(path)) from exc
         except (OSError, ValueError) as exc:
             raise DevError(f"{path}: {str(exc).splitlines()[0]}") from exc
     if args.device == "autopilot":
@@ -145,6 +147,13 @@ def _port(args: argparse.Namespace) -> tuple[str, int]:
     return url, baud
 
 
+def _default_timeout_s(args: argparse.Namespace) -> float:
+    """Short for a scan (most IDs are silent), longer for the rest: after a deliberate miss
+    (set-id's check that the new ID is free) the link is silent by the drivers' rule and
+    each request gets a single attempt, which a loaded host must not miss."""
+    return 0.02 if args.command == "scan" else 0.1
+
+
 async def _serving(run: Callable[[], Coroutine[Any, Any, None]], body: Awaitable[T]) -> T:
     """``body`` while the client's long-lived ``run`` keeps its link; ``run`` stopped after."""
     task = asyncio.create_task(run())
@@ -157,7 +166,7 @@ async def _serving(run: Callable[[], Coroutine[Any, Any, None]], body: Awaitable
 
 
 async def _herkulex(args: argparse.Namespace, url: str, baud: int, emit: Emit) -> None:
-    bus = herkulex.scan_bus(url, baud, args.timeout or 0.02)
+    bus = herkulex.scan_bus(url, baud, args.timeout or _default_timeout_s(args))
     await bus.link.open()
 
     async def body() -> None:
@@ -180,7 +189,7 @@ async def _herkulex(args: argparse.Namespace, url: str, baud: int, emit: Emit) -
 
 
 async def _microservo(args: argparse.Namespace, url: str, baud: int, emit: Emit) -> None:
-    bus = microservo.scan_bus(url, baud, args.timeout or 0.02)
+    bus = microservo.scan_bus(url, baud, args.timeout or _default_timeout_s(args))
     await bus.link.open()
 
     async def body() -> None:
@@ -284,6 +293,9 @@ async def run(argv: list[str], emit: Emit = print) -> int:
         if isinstance(exc, TimeoutError) and not str(exc):
             what = f"{args.device} {args.command} did not finish within {_budget_s(args):g} s"
         print(f"pipebot-dev: {args.device} {args.command}: {what}", file=sys.stderr)
+        return EXIT_DEVICE
+    except Exception as exc:  # a bug: still one line for the crew, the type says where
+        print(f"pipebot-dev: internal error ({type(exc).__name__}): {exc}", file=sys.stderr)
         return EXIT_DEVICE
     return EXIT_OK
 

@@ -122,7 +122,9 @@ def exclusive_port(url: str, *, shared: bool = False) -> Iterator[None]:
             raise Refused(f"{device} is busy: another program holds its lock") from None
         holders = [] if shared else other_holders(device)
         if holders:
-            who = ", ".join(f"pid {h.pid} ({h.command})" for h in holders)
+            who = ", ".join(f"pid {h.pid} ({h.command[:40]})" for h in holders[:3])
+            if len(holders) > 3:
+                who += f" and {len(holders) - 3} more"
             raise Refused(
                 f"{device} is busy: open by {who}; stop it first (or --shared if that is "
                 f"the emulator serving the port)"
