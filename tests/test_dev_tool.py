@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.autopilot.emulator import Guidance, Px4Emulator
-from drivers.herkulex.codec import FACTORY_ID, StatusError
+from drivers.herkulex.codec import FACTORY_ID, Ram, StatusError
 from drivers.herkulex.emulator import HerkulexEmulator, ServoSim
 from drivers.leica.emulator import StationModel, TotalStationEmulator
 from drivers.microservo.emulator import MicroServoEmulator, MicroServoSim, ProbeSim
@@ -71,7 +71,7 @@ async def chain(hil_dir: Path) -> AsyncIterator[tuple[HerkulexEmulator, PtyPort]
 async def test_herkulex_scan_finds_the_factory_id_and_misses_the_wrong_baud(
     tmp_path: Path, chain: tuple[HerkulexEmulator, PtyPort]
 ) -> None:
-    _emu, port = chain
+    emu, port = chain
     code, out = await dev(tmp_path, "--port", port.path, "herkulex", "scan", "--expect", "1,3")
     assert code == cli.EXIT_DEVICE, out.text
     assert out.lines[0] == "2 servo(s) answered at 115200 baud"
@@ -80,6 +80,11 @@ async def test_herkulex_scan_finds_the_factory_id_and_misses_the_wrong_baud(
     assert "DRS-0101" in rows["253"] and "factory ID" in rows["253"]
     assert " 64/222raw" in rows["1"] and "ok" in rows["1"]
     assert out.lines[-1].startswith("missing: 3 (not answering at 115200 baud")
+
+    emu.chain[0].ram[Ram.ACK_POLICY] = 0  # servo 1 answers STAT only now
+    code, out = await dev(tmp_path, "--port", port.path, "herkulex", "scan", "--expect", "1")
+    assert code == cli.EXIT_OK, out.text
+    assert out.lines[2].split()[:4] == ["1", "answers", "STAT", "only"], out.text
 
     code, out = await dev(tmp_path, "--port", port.path, "--baud", "57600", "herkulex", "scan")
     assert code == cli.EXIT_OK, out.text

@@ -8,6 +8,7 @@ that answers is then read out (EEP 0–4: model, firmware, baud code; RAM 48–4
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -49,6 +50,8 @@ class ServoInfo:
     max_temperature_raw: int
     torque: int
     position_counts: int
+    reads_answered: bool = True
+    """False: only STAT answers (ACK policy 0): the rest of the row is unknown."""
 
     @property
     def errors(self) -> list[str]:
@@ -119,7 +122,27 @@ async def scan(bus: HerkulexBus, ids: Iterable[int] = range(MAX_ID + 1)) -> list
             continue
         # read out at once: the answer just ended the link's silence, so the reads get
         # their retries (a silent link gives each request a single attempt)
-        found.append(await read_info(bus, sid))
+        try:
+            found.append(await read_info(bus, sid))
+        except HerkulexError:
+            # reads unanswered (ACK policy 0 in its RAM 1): what STAT says is all there is
+            status = await bus.read_status(sid)
+            found.append(
+                ServoInfo(
+                    sid,
+                    "?",
+                    "?",
+                    None,
+                    status.status_error,
+                    status.status_detail,
+                    math.nan,
+                    -1,
+                    -1,
+                    -1,
+                    -1,
+                    reads_answered=False,
+                )
+            )
     return found
 
 
@@ -134,6 +157,12 @@ def format_scan(servos: list[ServoInfo], baud: int, expected: Iterable[int] = ()
     for s in servos:
         state = ", ".join(s.errors) if s.errors else "ok"
         factory = "  (factory ID: give it its own with set-id)" if s.servo_id == MAX_ID else ""
+        if not s.reads_answered:
+            lines.append(
+                f"{s.servo_id:>4}  answers STAT only (ACK policy 0: reads get no reply; a "
+                f"reboot loads EEP's policy)  {state}{factory}"
+            )
+            continue
         lines.append(
             f"{s.servo_id:>4}  {s.model:<9} {s.firmware:<5} {s.baud or '?':>8}  "
             f"{s.voltage_v:>4.1f}V  {s.temperature_raw:>3}/{s.max_temperature_raw:<3}raw  "
