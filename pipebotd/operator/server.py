@@ -542,7 +542,9 @@ class OperatorServer:
                 status = await h.status()
                 return json.loads(status.model_dump_json())  # type: ignore[no-any-return]
             case "start":
-                message = await h.start(req.overrides)
+                # without overrides the call is the old one: a handler whose start() takes
+                # none keeps working
+                message = await (h.start(req.overrides) if req.overrides else h.start())
             case "preflight":
                 checks = await h.preflight()
                 failed = blocking(checks)
