@@ -186,7 +186,10 @@ async def test_dry_run_preflight_passes_fails_through_a_fault_and_start_override
         sock = tmp_path / "rec" / "operator.sock"
         with daemon.bus.subscribe("daemon/status", maxsize=100) as st:
             await wait_topic(st, "daemon/status", lambda s: s.state == "ready")
+        t0 = time.monotonic()
         checks = await asyncio.to_thread(_preflight, sock)
+        seen["first_s"] = time.monotonic() - t0
+        print(f"preflight answered in {seen['first_s']:.2f} s")
         seen["first"] = checks
 
         async def until(name: str, ok: bool) -> dict[str, Check]:
@@ -223,6 +226,7 @@ async def test_dry_run_preflight_passes_fails_through_a_fault_and_start_override
     assert blocking(first.values()) == [], format_table(list(first.values()))
     assert {"device:autopilot", "arm:elbow", "arm:linear_guide", "px4:EKF2_EV_CTRL"} <= set(first)
     assert "device:herkulex" in seen["device:herkulex"]  # type: ignore[operator]
+    assert seen["first_s"] < cfg.preflight.deadline_s + 1.0  # type: ignore[operator]
     assert seen["refused"] == ctl.EXIT_REFUSED and seen["started"] == ctl.EXIT_OK
     assert "station:fix" in seen["overridden"]  # type: ignore[operator]
     records = run.messages("operator/preflight-override")
