@@ -34,7 +34,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar
 
@@ -386,6 +386,9 @@ class AutopilotLink:
         """Samples lost because the loop fell behind MAVSDK's thread by a whole inbox."""
         self._calls = BlockingCalls(name="mavsdk-call")
         """MAVSDK's blocking calls: never on the default executor (see ``blocking.py``)."""
+        self._param_calls = BlockingCalls(max_threads=1, name="mavsdk-param")
+        """Parameter reads on a thread of their own: one MAVSDK is still retrying (a name
+        the autopilot does not have) never holds a thread the flight commands need."""
 
     # ---- state ------------------------------------------------------------------------------
 
@@ -729,8 +732,10 @@ class AutopilotLink:
     ) -> None:
         """PX4's own geofence, a second line of defence that holds if we stall: one inclusion
         polygon (north, east in m about home, PX4's local frame), GF_MAX_VER_DIST as its
-        ceiling above home and GF_ACTION (1 warn, 2 hold, 3 return, 5 land). Read back and
-        compared; :class:`GeofenceMismatch` if PX4 holds something else."""
+        ceiling above home, GF_MAX_HOR_DIST as the polygon's farthest vertex from home (a
+        cylinder around it, which holds even if the fence list were lost) and GF_ACTION
+        (1 warn, 2 hold, 3 return, 5 land). Read back and compared; :class:`GeofenceMismatch`
+        if PX4 holds something else."""
         self._require_link("set_geofence")
         if len(polygon_ne_m) < 3:
             raise ValueError("a geofence polygon needs at least 3 vertices")
@@ -755,6 +760,12 @@ class AutopilotLink:
             _method(self._param, "set_param_float", "GF_MAX_VER_DIST", max_height_m),
             f"GF_MAX_VER_DIST={max_height_m:g}",
         )
+        radius = max(math.hypot(north, east) for north, east in polygon_ne_m)
+        await self._call(
+            "set_param_float",
+            _method(self._param, "set_param_float", "GF_MAX_HOR_DIST", radius),
+            f"GF_MAX_HOR_DIST={radius:g}",
+        )
         await self._call(
             "set_param_int",
             _method(self._param, "set_param_int", "GF_ACTION", action),
@@ -768,15 +779,25 @@ class AutopilotLink:
         ceiling = await self._call(
             "get_param_float", _method(self._param, "get_param_float", "GF_MAX_VER_DIST")
         )
+        reach = await self._call(
+            "get_param_float", _method(self._param, "get_param_float", "GF_MAX_HOR_DIST")
+        )
         act = await self._call("get_param_int", _method(self._param, "get_param_int", "GF_ACTION"))
-        if got != want or abs(ceiling - max_height_m) > 1e-3 or act != action:
+        if (
+            got != want
+            or abs(ceiling - max_height_m) > 1e-3
+            or abs(reach - radius) > 1e-3
+            or act != action
+        ):
             raise GeofenceMismatch(
                 f"PX4 holds {len(got)} fence items (want {n}), GF_MAX_VER_DIST {ceiling:g} "
-                f"(want {max_height_m:g}), GF_ACTION {act} (want {action})"
+                f"(want {max_height_m:g}), GF_MAX_HOR_DIST {reach:g} (want {radius:g}), "
+                f"GF_ACTION {act} (want {action})"
             )
         self._event(
             "geofence_set",
-            f"PX4 geofence: {n} vertices, ceiling {max_height_m:g} m, GF_ACTION {action}",
+            f"PX4 geofence: {n} vertices, ceiling {max_height_m:g} m, "
+            f"{radius:.1f} m from home, GF_ACTION {action}",
             "info",
         )
 
@@ -956,6 +977,38 @@ class AutopilotLink:
             self._event("watchdog_hold_failed", str(exc), "error")
 
     # ---- external position ------------------------------------------------------------------
+
+    async def read_params(
+        self, names: Iterable[str], timeout_s: float
+    ) -> dict[str, int | float | None]:
+        """PX4 parameters by name, integers as ``int``, for the preflight check.
+
+        Each name is asked as an integer, then (MAVSDK answering WRONG_TYPE) as a float. A
+        name not read by ``timeout_s`` after the call (the autopilot lacks it: MAVSDK retries
+        it until its own timeout) is None, and so is every name after it.
+        """
+        out: dict[str, int | float | None] = dict.fromkeys(names)
+        param = self._param
+        if param is None or not self._connected:
+            raise AutopilotNotConnected("read_params: autopilot not connected")
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        for name in out:
+            for getter in ("get_param_int", "get_param_float"):
+                left = deadline - loop.time()
+                if left <= 0:
+                    return out
+                try:
+                    value = await self._param_calls.call(_method(param, getter, name), left)
+                except (TimeoutError, CallsExhausted):
+                    return out
+                except MavsdkError as exc:
+                    if getattr(getattr(exc, "result", None), "name", "") == "WRONG_TYPE":
+                        continue
+                    break  # not found, or the link failed: this name stays None
+                out[name] = int(value) if getter == "get_param_int" else float(value)
+                break
+        return out
 
     async def send_external_position(
         self,

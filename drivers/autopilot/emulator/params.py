@@ -54,6 +54,8 @@ PARAM_SPECS: dict[str, ParamSpec] = {
     "COM_FAIL_ACT_T": ParamSpec(REAL32, 3.0),  # hold before a failsafe action (PX4: 5 s)
     "COM_DL_LOSS_T": ParamSpec(INT32, 10),
     "NAV_DLL_ACT": ParamSpec(INT32, 2),  # 0 off, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
+    # RC loss (no RC is emulated: it is read back by the preflight, not acted on)
+    "NAV_RCL_ACT": ParamSpec(INT32, 2),  # 0 off, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
     "COM_DISARM_LAND": ParamSpec(REAL32, 2.0),
     "COM_DISARM_PRFLT": ParamSpec(REAL32, 10.0),
     "BAT_LOW_THR": ParamSpec(REAL32, 0.15),
