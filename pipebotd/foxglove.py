@@ -5,16 +5,27 @@ Channels carrying these are registered under the Foxglove schema names
 ``foxglove.SceneUpdate``) so Foxglove draws them: logs in its log panel, the
 frame tree, the robot's pose and the pipes as cylinders in the 3-D panel.
 Every field of Foxglove's published schemas is present (their JSON schemas mark
-them all required).
+them all required), enums are written as their numbers, and the channels carry
+Foxglove's own schema texts (``pipebotd/foxglove_schemas/``, from ``@foxglove/schemas``).
 """
 
 from __future__ import annotations
 
+import base64
+import functools
 import math
 from enum import IntEnum
+from importlib import resources
 from typing import ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_serializer
+
+
+@functools.cache
+def foxglove_schema_text(name: str) -> bytes:
+    """Foxglove's published JSON schema of ``foxglove.<Type>`` (``name``), as vendored."""
+    short = name.removeprefix("foxglove.")
+    return (resources.files("pipebotd") / "foxglove_schemas" / f"{short}.json").read_bytes()
 
 
 class _Fg(BaseModel):
@@ -28,6 +39,11 @@ class Time(_Fg):
     @classmethod
     def from_ns(cls, t_ns: int) -> Time:
         return cls(sec=t_ns // 1_000_000_000, nsec=t_ns % 1_000_000_000)
+
+
+class Duration(_Fg):
+    sec: int
+    nsec: int = Field(ge=0, lt=1_000_000_000)
 
 
 class Vector3(_Fg):
@@ -154,26 +170,73 @@ class LinePrimitive(_Fg):
     indices: list[int] = []
 
 
+class ArrowPrimitive(_Fg):
+    """An arrow from ``pose``'s position along its +x axis."""
+
+    pose: Pose
+    shaft_length: float
+    shaft_diameter: float
+    head_length: float
+    head_diameter: float
+    color: Color
+
+
+class TriangleListPrimitive(_Fg):
+    pose: Pose = Pose()
+    points: list[Point3]
+    color: Color
+    colors: list[Color] = []
+    indices: list[int] = []
+
+
+class TextPrimitive(_Fg):
+    pose: Pose
+    billboard: bool = True
+    font_size: float = 12.0
+    scale_invariant: bool = True
+    color: Color
+    text: str
+
+
+class ModelPrimitive(_Fg):
+    pose: Pose
+    scale: Vector3 = Vector3(x=1.0, y=1.0, z=1.0)
+    color: Color = Color()
+    override_color: bool = False
+    url: str = ""
+    media_type: str = ""
+    data: bytes = b""
+
+    @field_serializer("data")
+    def _base64(self, data: bytes) -> str:
+        return base64.b64encode(data).decode()  # the schema's contentEncoding
+
+
 class SceneEntity(_Fg):
     timestamp: Time
     frame_id: str
     id: str
-    lifetime: Time = Time(sec=0, nsec=0)
+    lifetime: Duration = Duration(sec=0, nsec=0)
     frame_locked: bool = False
     metadata: list[KeyValuePair] = []
-    arrows: list[dict[str, object]] = []
+    arrows: list[ArrowPrimitive] = []
     cubes: list[CubePrimitive] = []
     spheres: list[SpherePrimitive] = []
     cylinders: list[CylinderPrimitive] = []
     lines: list[LinePrimitive] = []
-    triangles: list[dict[str, object]] = []
-    texts: list[dict[str, object]] = []
-    models: list[dict[str, object]] = []
+    triangles: list[TriangleListPrimitive] = []
+    texts: list[TextPrimitive] = []
+    models: list[ModelPrimitive] = []
+
+
+class SceneEntityDeletionType(IntEnum):
+    MATCHING_ID = 0
+    ALL = 1
 
 
 class SceneEntityDeletion(_Fg):
     timestamp: Time
-    type: int = 0
+    type: SceneEntityDeletionType = SceneEntityDeletionType.MATCHING_ID
     id: str = ""
 
 

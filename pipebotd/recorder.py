@@ -36,9 +36,12 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, TypeAdapter
+from pydantic_core import to_json
 
 from pipebotd.bus import Envelope
 from pipebotd.config.models import Recorder as RecorderConfig
+from pipebotd.foxglove import foxglove_schema_text
+from pipebotd.wire_schema import wire_schema
 
 Serializer = Callable[[Any], bytes]
 
@@ -67,25 +70,57 @@ _cache_lock = threading.Lock()
 
 
 def schema_info(cls: type) -> SchemaInfo:
-    """JSON schema and serializer for a message type (pydantic model or dataclass)."""
+    """JSON schema and serializer for a message type (pydantic model or dataclass).
+
+    Foxglove's well-known types carry Foxglove's own published schema; every other type
+    a schema in the subset Foxglove parses (:mod:`pipebotd.wire_schema`), its ``None``
+    fields left out and its data reshaped where that schema needs it.
+    """
     with _cache_lock:
         info = _schema_cache.get(cls)
         if info is not None:
             return info
         fg_name = getattr(cls, "__foxglove_schema__", None)
         name = fg_name or f"{cls.__module__}.{cls.__qualname__}"
-        if isinstance(cls, type) and issubclass(cls, BaseModel):
-            schema = cls.model_json_schema()
-            model_cls = cls
+        if fg_name is not None and isinstance(cls, type) and issubclass(cls, BaseModel):
+            fg_cls = cls
 
-            def ser_model(obj: Any) -> bytes:
-                return model_cls.model_dump_json(obj).encode()
+            def ser_foxglove(obj: Any) -> bytes:
+                return fg_cls.model_dump_json(obj).encode()
+
+            info = SchemaInfo(name, foxglove_schema_text(fg_name), ser_foxglove)
+            _schema_cache[cls] = info
+            return info
+        if isinstance(cls, type) and issubclass(cls, BaseModel):
+            schema, reshape = wire_schema(cls.model_json_schema())
+            model_cls = cls
+            if reshape is None:
+
+                def ser_model(obj: Any) -> bytes:
+                    return model_cls.model_dump_json(obj, exclude_none=True).encode()
+
+            else:
+                fn = reshape
+
+                def ser_model(obj: Any) -> bytes:
+                    return to_json(fn(model_cls.model_dump(obj, mode="json", exclude_none=True)))
 
             serialize: Serializer = ser_model
         elif dataclasses.is_dataclass(cls):
             adapter: TypeAdapter[Any] = TypeAdapter(cls)
-            schema = adapter.json_schema()
-            serialize = adapter.dump_json
+            schema, reshape = wire_schema(adapter.json_schema())
+            if reshape is None:
+
+                def ser_dataclass(obj: Any) -> bytes:
+                    return adapter.dump_json(obj, exclude_none=True)
+
+            else:
+                dfn = reshape
+
+                def ser_dataclass(obj: Any) -> bytes:
+                    return to_json(dfn(adapter.dump_python(obj, mode="json", exclude_none=True)))
+
+            serialize = ser_dataclass
         else:
             raise TypeError(f"{cls!r} is neither a pydantic model nor a dataclass")
         schema.setdefault("title", name)

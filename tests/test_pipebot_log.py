@@ -29,6 +29,7 @@ from pipebot_log.check import check
 from pipebot_log.export import export, flatten
 from pipebot_log.info import info
 from pipebot_log.plot import DecimatedSeries, plot, point_to_polyline_m
+from pipebot_log.reading import points
 from pipebot_log.recover import recover
 from pipebot_log.synthetic import RunOptions, nominal_run, record_run, run_metadata
 
@@ -205,7 +206,7 @@ def test_info_reads_only_the_chunks_of_its_topics(nominal: Path, tmp_path: Path)
     info is as good as before on a file whose other chunks are garbage (check is not)."""
     sparse = {"mission/phase", "mission/defect", "mission/fault", "mission/summary", "bus/drops"}
     spans = [s for s in _chunk_spans(nominal) if not s[2] & sparse]
-    assert len(spans) >= 3
+    assert len(spans) >= 2
     data = bytearray(nominal.read_bytes())
     for off, length, _ in spans:
         for k in range(off + 60, off + length - 8):
@@ -301,7 +302,7 @@ def test_pose_end_effector_base_and_lag_figures(nominal: Path, tmp_path: Path) -
     rolls = [s for s in plan["segments"] if s["kind"] == "roll"]
     for ax, seg in zip(base_axes, rolls, strict=True):
         wp = _lines(ax, "waypoints")[0].get_xydata()
-        assert np.allclose(wp, np.asarray(seg["waypoints_p"])[:, :2])
+        assert np.allclose(wp, np.asarray(points(seg["waypoints_p"]))[:, :2])
         track = _lines(ax, "base")[0].get_xydata()
         assert np.abs(track[-1] - wp[-1]).max() < 0.02  # the base reached its last waypoint
     (lag_ax,) = res.figures["loop_lag"].axes

@@ -8,28 +8,38 @@ a problem can be named where it is:
 - every chunk decompresses and matches its CRC (chunk number, offset, log-time span);
 - the data-section and summary CRCs, where the writer stored them;
 - every channel has a schema (a channel with schema id 0, or an unknown one, is named);
+- every JSON schema is one Foxglove's player can parse (``foxglove_subset``): a schema
+  outside that subset makes Foxglove drop the topic, so each is named with the reason;
 - every JSON message parses and is valid against its channel's JSON schema
-  (the first failures per channel are shown with the failing field);
+  (the first failures per channel are shown with the failing field). Schemas are
+  compiled to Python once (fastjsonschema), so this costs about as much as decoding
+  the JSON (``tools/bench/check_speed.py``); jsonschema names the failing field, and
+  validates the rare schema outside the subset (older recordings).
 - the summary's statistics and chunk indexes agree with what the file holds.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import struct
 import zlib
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
 
+import fastjsonschema
 import jsonschema
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, ChunkIndex, Footer, Message, Schema, Statistics
+
+from pipebot_log.foxglove_subset import subset_errors
 
 MAGIC = b"\x89MCAP0\r\n"
 EXAMPLES_PER_CHANNEL = 3
@@ -47,6 +57,8 @@ class CheckReport:
     invalid_messages: int = 0
     channels: int = 0
     schemas: int = 0
+    foxglove_refused: list[str] = field(default_factory=list)
+    """Names of the JSON schemas Foxglove's parser would refuse (their topics not shown)."""
     finished: bool = False
 
     @property
@@ -60,10 +72,21 @@ class CheckReport:
             f"  {self.messages} messages in {self.chunks} chunks, {self.channels} channels, "
             f"{self.schemas} schemas; {self.invalid_messages} invalid messages, "
             f"{self.bad_chunks} bad chunks",
+            f"  Foxglove parses {self.schemas - len(self.foxglove_refused)} of "
+            f"{self.schemas} schemas",
         ]
         out.extend(f"  problem: {p}" for p in self.problems)
         out.extend(f"  note: {n}" for n in self.notes)
         return out
+
+
+_U16 = struct.Struct("<H")
+_MESSAGE_HEAD = 2 + 4 + 8 + 8
+"""A message record's fixed fields: channel id, sequence, log time, publish time."""
+
+
+def _located(body: bytes, length: int, where: str) -> Callable[[], tuple[Message, str]]:
+    return lambda: (Message.read(ReadDataStream(io.BytesIO(body)), length), where)
 
 
 def _t(ns: int) -> str:
@@ -78,6 +101,7 @@ class _Checker:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.validators: dict[int, Any] = {}
+        self.compiled: dict[int, Any] = {}
         self.bad_schema: dict[int, str] = {}
         self.counts: Counter[int] = Counter()
         self.invalid: Counter[int] = Counter()
@@ -222,6 +246,12 @@ class _Checker:
             if len(body) < length:
                 self.problem(f"{where}: inner record at +{pos} overruns the chunk")
                 return
+            if opcode == Opcode.MESSAGE and length >= _MESSAGE_HEAD:
+                # the hot path: the channel id and the body, no record object
+                (cid,) = _U16.unpack_from(data, pos + 9)
+                self._body(cid, body[_MESSAGE_HEAD:], _located(body, length, f"{where}, +{pos}"))
+                pos += 9 + length
+                continue
             stream = ReadDataStream(io.BytesIO(body))
             try:
                 if opcode == Opcode.MESSAGE:
@@ -252,14 +282,30 @@ class _Checker:
                 self.problem(
                     f"schema {schema.id} {schema.name!r} is not a valid JSON schema: {exc}"
                 )
+                return
+            refused = subset_errors(doc)
+            if refused:
+                self.report.foxglove_refused.append(schema.name)
+                more = f" (and {len(refused) - 1} more)" if len(refused) > 1 else ""
+                self.problem(
+                    f"schema {schema.id} {schema.name!r} is outside the subset Foxglove "
+                    f"parses, so Foxglove drops its topics: {refused[0]}{more}"
+                )
+                return  # fastjsonschema does not know 2020-12 (prefixItems): jsonschema
+            with contextlib.suppress(fastjsonschema.JsonSchemaDefinitionException):
+                self.compiled[schema.id] = fastjsonschema.compile(doc)  # else jsonschema alone
 
     def _channel(self, channel: Channel) -> None:
         if channel.id not in self.channels:
             self.channels[channel.id] = channel
 
     def _message(self, message: Message, where: str) -> None:
+        self._body(message.channel_id, message.data, lambda: (message, where))
+
+    def _body(self, cid: int, data: bytes, locate: Callable[[], tuple[Message, str]]) -> None:
+        """One message body on channel ``cid``; ``locate`` builds its record and where it
+        is only when it is reported (most messages are valid: no record object for them)."""
         self.report.messages += 1
-        cid = message.channel_id
         self.counts[cid] += 1
         ch = self.channels.get(cid)
         if ch is None:
@@ -267,20 +313,29 @@ class _Checker:
             return
         if ch.message_encoding != "json":
             return
-        validator = self.validators.get(ch.schema_id)
         try:
-            body = json.loads(message.data)
+            body = json.loads(data)
         except ValueError as exc:
-            self._invalid(ch, message, where, f"not JSON: {exc}")
+            self._invalid(ch, locate(), f"not JSON: {exc}")
             return
+        sid = ch.schema_id
+        compiled = self.compiled.get(sid)
+        if compiled is not None:
+            try:
+                compiled(body)
+                return
+            except fastjsonschema.JsonSchemaValueException:
+                pass  # jsonschema below names the field
+        validator = self.validators.get(sid)
         if validator is None:
             return
         error = next(iter(validator.iter_errors(body)), None)
         if error is not None:
             path = "/".join(str(p) for p in error.absolute_path) or "(top level)"
-            self._invalid(ch, message, where, f"at {path}: {error.message}")
+            self._invalid(ch, locate(), f"at {path}: {error.message}")
 
-    def _invalid(self, ch: Channel, message: Message, where: str, why: str) -> None:
+    def _invalid(self, ch: Channel, located: tuple[Message, str], why: str) -> None:
+        message, where = located
         self.report.invalid_messages += 1
         self.invalid[ch.id] += 1
         if self.invalid[ch.id] <= self.max_examples:

@@ -14,7 +14,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from pipebot_log.reading import Recording, fmt_duration
+from pipebot_log.reading import Recording, fmt_duration, mapping
 
 PHASE_TOPIC = "mission/phase"
 DEFECT_TOPIC = "mission/defect"
@@ -234,7 +234,7 @@ def info(path: Path) -> InfoReport:
         drops = rec.last(DROPS_TOPIC)
         if drops is not None:
             report.drops_total = int(drops.body.get("total", 0))
-            report.drops_per_topic = dict(drops.body.get("per_topic", {}))
+            report.drops_per_topic = mapping(drops.body.get("per_topic"))
         plan = rec.last(PLAN_TOPIC)
         if plan is not None and isinstance(plan.body, dict):
             for key in ("distance_flown_m", "distance_rolled_m", "energy_j"):

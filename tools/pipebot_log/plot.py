@@ -31,7 +31,7 @@ import numpy.typing as npt
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from pipebot_log.reading import Recording
+from pipebot_log.reading import Recording, points
 
 Array = npt.NDArray[np.float64]
 
@@ -221,7 +221,7 @@ def planned_polylines(plan: dict[str, Any] | None) -> list[tuple[str, Array]]:
         return []
     out = []
     for seg in plan.get("segments", []):
-        pts = np.asarray(seg.get("waypoints_e") or [], dtype=float).reshape(-1, 3)
+        pts = np.asarray(points(seg.get("waypoints_e")), dtype=float).reshape(-1, 3)
         if len(pts) == 0:
             continue
         kind = "roll" if seg.get("kind") in ("roll", "inspect") else "fly"
@@ -523,7 +523,7 @@ def figure_base_path(c: Collected) -> Figure:
     waypoints: dict[str, list[Array]] = {}
     for seg in (c.plan or {}).get("segments", []):
         if seg.get("kind") == "roll" and seg.get("waypoints_p"):
-            pts = np.asarray(seg["waypoints_p"], dtype=float).reshape(-1, 3)
+            pts = np.asarray(points(seg["waypoints_p"]), dtype=float).reshape(-1, 3)
             waypoints.setdefault(str(seg.get("array")), []).append(pts)
     for ax, name in zip(axes, arrays, strict=True):
         s = c.base[name].array()

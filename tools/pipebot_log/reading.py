@@ -28,6 +28,27 @@ Json = Any
 """A decoded JSON message body."""
 
 
+def points(value: Json) -> list[tuple[float, ...]]:
+    """A recorded list of points: ``[{x, y, z}, …]`` as the recorder writes lists of
+    tuples since Foxglove's subset has no arrays of arrays, or ``[[x, y, z], …]`` as
+    older recordings have them."""
+    out: list[tuple[float, ...]] = []
+    for p in value or []:
+        if isinstance(p, dict):
+            out.append(tuple(float(p[k]) for k in ("x", "y", "z") if k in p))
+        else:
+            out.append(tuple(float(v) for v in p))
+    return out
+
+
+def mapping(value: Json) -> dict[str, Any]:
+    """A recorded dict: ``[{key, value}, …]`` as the recorder writes dicts (Foxglove's
+    subset has no free-form objects), or a JSON object as older recordings have it."""
+    if isinstance(value, list):
+        return {str(kv["key"]): kv["value"] for kv in value}
+    return dict(value or {})
+
+
 class RecordingError(Exception):
     """The file is not a readable MCAP recording."""
 
@@ -169,7 +190,15 @@ class Recording:
                 ):
                     body = json.loads(message.data) if decode else None
                     yield DecodedMessage(channel.topic, message.log_time, body)
-            except (McapError, ValueError, EOFError, struct.error, zlib.error, ZstdError) as exc:
+            except (
+                McapError,
+                ValueError,
+                EOFError,
+                struct.error,
+                zlib.error,
+                ZstdError,
+                KeyError,
+            ) as exc:  # KeyError: a damaged message names a channel the file never had
                 raise RecordingError(
                     f"{self.path}: a chunk holding {', '.join(sorted(wanted & present))} is "
                     f"damaged ({type(exc).__name__}: {exc}); `pipebot-log check` names it"
