@@ -16,6 +16,11 @@ finished if it can be (else ``pipebot-log recover`` salvages it), the reason goe
 to ``on_alarm`` and :attr:`RecorderStats.stopped_reason`, and every message after
 it is counted in ``dropped``. The robot flies on: a recording failure is not a
 flight failure, and the recorder thread never takes the daemon down with it.
+
+What the recorder lost is in the file too: ``recorder/stats`` (:class:`RecorderReport`)
+whenever its drop or serialisation-error count has changed (checked at each flush) and
+once at the end, and ``recorder/error`` (:class:`SerialisationFailure`) for each of the
+first ``MAX_ERROR_RECORDS`` messages that could not be serialised.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
-from pydantic import BaseModel, TypeAdapter
+from pydantic import BaseModel, ConfigDict, TypeAdapter
 from pydantic_core import to_json
 
 from pipebotd.bus import Envelope
@@ -141,6 +146,34 @@ class RecorderStats:
 
 
 _STOP = object()
+STATS_TOPIC = "recorder/stats"
+ERROR_TOPIC = "recorder/error"
+MAX_ERROR_RECORDS = 20
+"""Serialisation failures written out one by one; the rest are only counted."""
+
+
+class RecorderReport(BaseModel):
+    """The recorder's counts so far (``recorder/stats``): what reached the file, what not."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    queued: int
+    written: int
+    dropped: int
+    """Lost before the writer: the queue was full, or the recording had stopped."""
+    serialize_errors: int
+    bytes_written: int
+    final: bool
+    """The last report, written as the file is finished."""
+
+
+class SerialisationFailure(BaseModel):
+    """A message the recorder could not serialise (``recorder/error``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    topic: str
+    message_type: str
+    error: str
+    log_time_ns: int
 
 
 class RecorderError(Exception):
@@ -176,6 +209,8 @@ class Recorder:
         self._channels: dict[tuple[str, type], tuple[int, Serializer]] = {}
         self._schemas: dict[type, int] = {}
         self._part = 0
+        self._reported: tuple[int, int] = (0, 0)
+        self._last_log_ns: int | None = None
         self._recording = False
         self.path: Path | None = None
         self._stop_seen = False
@@ -273,23 +308,53 @@ class Recorder:
         self._channels[(topic, cls)] = entry
         return entry
 
-    def _write(self, env: Envelope) -> None:
+    def _write(self, env: Envelope, *, own: bool = False) -> None:
+        """One envelope into the file; ``own``: the recorder's own record, not counted."""
         try:
             entry = self._channels.get((env.topic, type(env.message)))
             cid, serialize = entry or self._channel(env.topic, type(env.message))
             data = serialize(env.message)
-        except Exception:  # an unserialisable message must not stop the recording
+        except Exception as exc:  # an unserialisable message must not stop the recording
             self.stats.serialize_errors += 1
+            if self.stats.serialize_errors <= MAX_ERROR_RECORDS and env.topic != ERROR_TOPIC:
+                failure = SerialisationFailure(
+                    topic=env.topic,
+                    message_type=f"{type(env.message).__module__}.{type(env.message).__qualname__}",
+                    error=f"{type(exc).__name__}: {exc}"[:500],
+                    log_time_ns=env.log_time_ns,
+                )
+                self._write(Envelope(ERROR_TOPIC, failure, env.log_time_ns, 0), own=True)
             return
         assert self._writer is not None
         self._writer.add_message(cid, env.log_time_ns, data, env.log_time_ns, sequence=env.seq)
-        self.stats.written += 1
-        self.stats.bytes_written += len(data)
+        if not own:
+            self.stats.written += 1
+            self.stats.bytes_written += len(data)
+            self._last_log_ns = env.log_time_ns
+
+    def _report(self, *, final: bool = False) -> None:
+        """``recorder/stats`` into the file, so a reader sees what the recording lacks."""
+        st = self.stats
+        self._reported = (st.dropped, st.serialize_errors)
+        report = RecorderReport(
+            queued=st.queued,
+            written=st.written,
+            dropped=st.dropped,
+            serialize_errors=st.serialize_errors,
+            bytes_written=st.bytes_written,
+            final=final,
+        )
+        # stamped with the bus's clock (the last message's), not the wall clock: the two
+        # differ in a replayed or simulated run, and the file's time range must not stretch
+        t_ns = self._last_log_ns if self._last_log_ns is not None else time.time_ns()
+        self._write(Envelope(STATS_TOPIC, report, t_ns, 0), own=True)
 
     def _run(self) -> None:
         name_native_thread("recorder")
         try:
             self._loop()
+            if self._writer is not None:
+                self._report(final=True)
             self._finish_part()
         except Exception as exc:  # a write failed (ENOSPC, EIO…), or a bug: stop, say why
             self._close_quietly()
@@ -339,6 +404,8 @@ class Recorder:
                     self._write(item)
             now = time.monotonic()
             if self._writer is not None and now - last_flush >= interval:
+                if (self.stats.dropped, self.stats.serialize_errors) != self._reported:
+                    self._report()
                 self._writer.flush()
                 last_flush = now
                 if self._file is not None and self._file.tell() >= self.config.rotate_bytes:

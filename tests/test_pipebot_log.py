@@ -205,6 +205,7 @@ def test_info_reads_only_the_chunks_of_its_topics(nominal: Path, tmp_path: Path)
     """Chunks without phases, defects, faults, drops or the summary are never opened:
     info is as good as before on a file whose other chunks are garbage (check is not)."""
     sparse = {"mission/phase", "mission/defect", "mission/fault", "mission/summary", "bus/drops"}
+    sparse |= {"recorder/stats", "recorder/error"}
     spans = [s for s in _chunk_spans(nominal) if not s[2] & sparse]
     assert len(spans) >= 2
     data = bytearray(nominal.read_bytes())

@@ -251,6 +251,10 @@ def test_info_on_a_daemon_shaped_recording(daemon_like: Path) -> None:
     assert f" 1/{n} " in text and f"{n}/{n}" in text and "drops:     0" in text
     assert "defects (2):" in text and "(plan " in text and "faults:    none" in text
     assert rep.drops_total == 0
+    # the dry-run flag from the metadata; what the recorder lost, from its own record
+    assert rep.dry_run is True and "dry run:   yes" in text
+    assert rep.recorder is not None and rep.recorder["final"] and rep.recorder["dropped"] == 0
+    assert f"recorder:  {rep.messages - 1} written, 0 dropped, 0 not serialisable" in text
 
 
 def test_check_passes_a_daemon_shaped_recording(daemon_like: Path) -> None:

@@ -18,12 +18,19 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 from pipebot_log.recover import recover
+from pydantic import field_serializer
 
 from drivers.common.sink import RawFrame
 from pipebotd.bus import Bus, Envelope, Message
 from pipebotd.config.models import Recorder as RecorderConfig
 from pipebotd.foxglove import Log, LogLevel, Time
-from pipebotd.recorder import Recorder, RecorderError
+from pipebotd.recorder import (
+    ERROR_TOPIC,
+    MAX_ERROR_RECORDS,
+    STATS_TOPIC,
+    Recorder,
+    RecorderError,
+)
 from pipebotd.scene import site_frames, site_scene
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -117,7 +124,7 @@ def test_rotation_by_size(tmp_path: Path) -> None:
             time.sleep(0.06)  # the test's timing: bursts 60 ms apart, the writer rotates between
     stats = rec.stop()
     assert len(stats.files) >= 2
-    total = sum(len(read_all(Path(f))[1]) for f in stats.files)
+    total = sum(1 for f in stats.files for t, _ in read_all(Path(f))[1] if t == "raw")
     assert total == 6000
 
 
@@ -259,3 +266,47 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
     assert report.last_ns is not None
     lost_s = (killed_at - report.last_ns) / 1e9
     assert lost_s <= 1.2, f"{lost_s:.2f} s of messages lost"
+
+
+class Unserialisable(Message):
+    """A message whose serialiser raises (a field that refuses to be dumped)."""
+
+    value: float
+
+    @field_serializer("value")
+    def _refuse(self, value: float) -> float:
+        raise ValueError("cannot serialise this value")
+
+
+def test_drops_and_serialisation_errors_are_written_into_the_file(tmp_path: Path) -> None:
+    rec = Recorder(RecorderConfig(directory=tmp_path, queue_size=1000, flush_interval_s=0.05))
+    path = rec.start()
+    for k in range(MAX_ERROR_RECORDS + 5):
+        rec.listener(Envelope("bad/topic", Unserialisable(value=k), time.time_ns(), k))
+    env = _env()
+    for _ in range(50_000):  # the queue holds 1000: the rest is dropped
+        rec.listener(env)
+    stats = rec.stop()
+    assert stats.dropped > 0 and stats.serialize_errors == MAX_ERROR_RECORDS + 5
+    _, msgs = read_all(path)
+    reports = [m for t, m in msgs if t == STATS_TOPIC]
+    errors = [m for t, m in msgs if t == ERROR_TOPIC]
+    assert reports and reports[-1]["final"] is True and not any(r["final"] for r in reports[:-1])
+    last = reports[-1]
+    assert last["dropped"] == stats.dropped and last["serialize_errors"] == stats.serialize_errors
+    assert last["written"] == stats.written == sum(1 for t, _ in msgs if t == "s")
+    assert len(errors) == MAX_ERROR_RECORDS  # the first ones named, the rest counted
+    assert errors[0]["topic"] == "bad/topic" and "cannot serialise" in errors[0]["error"]
+    assert errors[0]["message_type"].endswith("Unserialisable")
+
+
+def test_a_clean_run_ends_with_one_final_report(tmp_path: Path) -> None:
+    rec = Recorder(RecorderConfig(directory=tmp_path))
+    path = rec.start()
+    for _ in range(10):
+        rec.listener(_env())
+    stats = rec.stop()
+    _, msgs = read_all(path)
+    reports = [m for t, m in msgs if t == STATS_TOPIC]
+    assert len(reports) == 1 and reports[0]["final"] and reports[0]["dropped"] == 0
+    assert reports[0]["written"] == stats.written == 10

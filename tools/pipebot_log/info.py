@@ -22,6 +22,8 @@ FAULT_TOPIC = "mission/fault"
 SUMMARY_TOPIC = "mission/summary"
 PLAN_TOPIC = "mission/plan"
 DROPS_TOPIC = "bus/drops"
+RECORDER_STATS_TOPIC = "recorder/stats"
+RECORDER_ERROR_TOPIC = "recorder/error"
 
 
 @dataclass
@@ -47,6 +49,8 @@ class InfoReport:
     version: str = ""
     config_digest: str = ""
     scenario: str = ""
+    dry_run: bool | None = None
+    """The run flew the emulated robot (``pipebotd --dry-run``); None: not recorded."""
     started_utc: str = ""
     start_ns: int | None = None
     end_ns: int | None = None
@@ -59,6 +63,9 @@ class InfoReport:
     faults: list[dict[str, Any]] = field(default_factory=list)
     drops_total: int | None = None
     drops_per_topic: dict[str, int] = field(default_factory=dict)
+    recorder: dict[str, Any] | None = None
+    """The recorder's last ``recorder/stats``: what it dropped or could not serialise."""
+    recorder_errors: list[dict[str, Any]] = field(default_factory=list)
     run_summary: dict[str, Any] | None = None
     planned: dict[str, float] = field(default_factory=dict)
     """The (last) plan's distance_flown_m, distance_rolled_m, energy_j and segment count."""
@@ -85,6 +92,12 @@ class InfoReport:
         )
         if self.scenario:
             out.append(f"scenario:  {self.scenario}")
+        if self.dry_run is not None:
+            out.append(
+                "dry run:   yes (the emulated robot, pipebot-hil)"
+                if self.dry_run
+                else "dry run:   no (the robot's own devices)"
+            )
         if self.start_ns is not None:
             t0 = datetime.fromtimestamp(self.start_ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S")
             out.append(f"duration:  {fmt_duration(self.duration_s)} from {t0} UTC")
@@ -137,6 +150,17 @@ class InfoReport:
         else:
             per = ", ".join(f"{k} {v}" for k, v in sorted(self.drops_per_topic.items()))
             out.append(f"drops:     {self.drops_total}" + (f" ({per})" if per else ""))
+        if self.recorder is not None:
+            r = self.recorder
+            end = "" if r.get("final") else " (no final report: the recording was cut short)"
+            out.append(
+                f"recorder:  {r.get('written', 0)} written, {r.get('dropped', 0)} dropped, "
+                f"{r.get('serialize_errors', 0)} not serialisable{end}"
+            )
+            for e in self.recorder_errors[:5]:
+                out.append(
+                    f"  not recorded: {e.get('topic')} {e.get('message_type')}: {e.get('error')}"
+                )
         if self.faults:
             out.append(f"faults ({len(self.faults)}):")
             for f in self.faults:
@@ -217,6 +241,8 @@ def info(path: Path) -> InfoReport:
         report.config_digest = meta.get("config_digest", "")
         report.scenario = meta.get("scenario_name", "")
         report.started_utc = meta.get("started_utc", "")
+        if meta.get("dry_run") in ("true", "false"):
+            report.dry_run = meta["dry_run"] == "true"
         rng = rec.time_range_ns()
         if rng is not None:
             report.start_ns, report.end_ns = rng
@@ -235,6 +261,10 @@ def info(path: Path) -> InfoReport:
         if drops is not None:
             report.drops_total = int(drops.body.get("total", 0))
             report.drops_per_topic = mapping(drops.body.get("per_topic"))
+        stats = rec.last(RECORDER_STATS_TOPIC)
+        if stats is not None and isinstance(stats.body, dict):
+            report.recorder = stats.body
+        report.recorder_errors = [m.body for m in rec.messages([RECORDER_ERROR_TOPIC])]
         plan = rec.last(PLAN_TOPIC)
         if plan is not None and isinstance(plan.body, dict):
             for key in ("distance_flown_m", "distance_rolled_m", "energy_j"):
