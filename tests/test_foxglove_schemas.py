@@ -347,7 +347,9 @@ async def test_every_schema_of_a_dry_run_recording_is_in_foxglove_s_subset(
     scenario = ROOT / "config" / "scenarios" / "compact-one-array.toml"
     async with hil_process(scenario, tmp_path) as (ports, control):
         run = await run_mission(compact_config(tmp_path), ports, control, tmp_path)
-    assert run.result.exit_code == 0, run.mission["reason"]
+    # Whether the mission succeeds is not the point (on a loaded machine a phase can time
+    # out): a failed run's recording, with its faults, must open in Foxglove all the same.
+    assert run.complete()
     with open(run.recording, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
