@@ -42,7 +42,7 @@ from pipebotd.scene import site_frames, site_scene
 from tests.waiting import wait_until_sync
 
 ROOT = Path(__file__).resolve().parent.parent
-FOXGLOVE_SCHEMAS = Path(__file__).parent / "data" / "foxglove"
+FOXGLOVE_SCHEMAS = ROOT / "pipebotd" / "foxglove_schemas"  # @foxglove/schemas 2.1.0
 DRY_RUN_CONFIG = ROOT / "config" / "dry-run.toml"
 ENV = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'tools'}"}
 
@@ -554,8 +554,9 @@ def _published(name: str) -> dict[str, Any]:
 
 
 def _strict(schema: Any) -> Any:
-    """Foxglove's schema with every listed field required and no other allowed: its JSON
-    schemas list but do not require fields; the viewer expects them all."""
+    """Foxglove's schema with every listed field required and no other allowed (older
+    releases of its JSON schemas listed but did not require fields; the viewer expects
+    them all)."""
     if isinstance(schema, dict):
         out = {k: _strict(v) for k, v in schema.items()}
         if schema.get("type") == "object" and "properties" in schema:
