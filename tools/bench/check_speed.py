@@ -5,7 +5,8 @@ the recording does: the mcap reader iterating every message and ``json.loads`` o
 body. ``check`` does that and more (its own record walk, CRCs, the summary's counts,
 and every message validated against its channel's schema). Both are timed on a real
 recording and on a 10× replica of it (the same messages written ten times back to
-back, shifted in time, with the recorder's chunk size and zstd), each the best of
+back, shifted in time, in zstd chunks of the recorder's configured 1 MiB; the daemon's
+own chunks are smaller, as it closes one every second), each the best of
 ``--repeat`` runs, as CPU time of this process (the machine is shared; wall time is
 printed too, and is noisier).
 
