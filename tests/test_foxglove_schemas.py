@@ -355,7 +355,9 @@ async def test_every_schema_of_a_dry_run_recording_is_in_foxglove_s_subset(
     assert summary is not None
     schemas = list(summary.schemas.values())
     names = {s.name for s in schemas}
-    assert {f"foxglove.{n}" for n in FOXGLOVE_TYPES} <= names and len(schemas) >= 25
+    # foxglove.Log comes from the CLI's log tee, which an in-process daemon does not attach
+    assert {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PoseInFrame"} <= names
+    assert len(schemas) >= 25
     refused = {s.name: subset_errors(json.loads(s.data)) for s in schemas}
     assert {k: v for k, v in refused.items() if v} == {}
     rep = check(run.recording)
