@@ -29,6 +29,7 @@ from pipebot_log.check import check
 from pipebot_log.export import export, flatten
 from pipebot_log.info import info
 from pipebot_log.plot import DecimatedSeries, plot, point_to_polyline_m
+from pipebot_log.reading import points
 from pipebot_log.recover import recover
 from pipebot_log.synthetic import RunOptions, nominal_run, record_run, run_metadata
 
@@ -41,7 +42,7 @@ from pipebotd.scene import site_frames, site_scene
 from tests.waiting import wait_until_sync
 
 ROOT = Path(__file__).resolve().parent.parent
-FOXGLOVE_SCHEMAS = Path(__file__).parent / "data" / "foxglove"
+FOXGLOVE_SCHEMAS = ROOT / "pipebotd" / "foxglove_schemas"  # @foxglove/schemas 2.1.0
 DRY_RUN_CONFIG = ROOT / "config" / "dry-run.toml"
 ENV = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{ROOT / 'tools'}"}
 
@@ -204,8 +205,9 @@ def test_info_reads_only_the_chunks_of_its_topics(nominal: Path, tmp_path: Path)
     """Chunks without phases, defects, faults, drops or the summary are never opened:
     info is as good as before on a file whose other chunks are garbage (check is not)."""
     sparse = {"mission/phase", "mission/defect", "mission/fault", "mission/summary", "bus/drops"}
+    sparse |= {"recorder/stats", "recorder/error"}
     spans = [s for s in _chunk_spans(nominal) if not s[2] & sparse]
-    assert len(spans) >= 3
+    assert len(spans) >= 2
     data = bytearray(nominal.read_bytes())
     for off, length, _ in spans:
         for k in range(off + 60, off + length - 8):
@@ -301,7 +303,7 @@ def test_pose_end_effector_base_and_lag_figures(nominal: Path, tmp_path: Path) -
     rolls = [s for s in plan["segments"] if s["kind"] == "roll"]
     for ax, seg in zip(base_axes, rolls, strict=True):
         wp = _lines(ax, "waypoints")[0].get_xydata()
-        assert np.allclose(wp, np.asarray(seg["waypoints_p"])[:, :2])
+        assert np.allclose(wp, np.asarray(points(seg["waypoints_p"]))[:, :2])
         track = _lines(ax, "base")[0].get_xydata()
         assert np.abs(track[-1] - wp[-1]).max() < 0.02  # the base reached its last waypoint
     (lag_ax,) = res.figures["loop_lag"].axes
@@ -552,8 +554,9 @@ def _published(name: str) -> dict[str, Any]:
 
 
 def _strict(schema: Any) -> Any:
-    """Foxglove's schema with every listed field required and no other allowed: its JSON
-    schemas list but do not require fields; the viewer expects them all."""
+    """Foxglove's schema with every listed field required and no other allowed (older
+    releases of its JSON schemas listed but did not require fields; the viewer expects
+    them all)."""
     if isinstance(schema, dict):
         out = {k: _strict(v) for k, v in schema.items()}
         if schema.get("type") == "object" and "properties" in schema:
