@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from pipebotd.devices import Devices
 from pipebotd.log import get_logger
+from pipebotd.mission.console import print_mission_summary
 from pipebotd.mission.runner import MissionRunner, RunnerOptions
 from pipebotd.mission.task_manager import PlanError
 from pipebotd.operator.handler import TaskManagerHandler
@@ -144,37 +145,3 @@ def _fail(daemon: Daemon, reason: str) -> int:
     print(f"pipebotd: {reason}", file=sys.stderr, flush=True)
     daemon.summary["failure"] = reason
     return 1
-
-
-def print_mission_summary(s: dict[str, object]) -> None:
-    ok = "SUCCESS" if s.get("success") else "FAILURE"
-    print(f"\n== mission {ok}: {s.get('reason')} ({s.get('duration_s')} s) ==", flush=True)
-    phases = s.get("phases")
-    if isinstance(phases, list):
-        for p in phases:
-            print(
-                f"  {p['index'] + 1:>2} {p['name']:<40} {p['state']:<11} {p['duration_s']:7.1f} s"
-            )
-    print(
-        f"  flown {s.get('distance_flown_m')} m, rolled {s.get('distance_rolled_m')} m, "
-        f"energy {s.get('energy_j')} J, bus drops {s.get('drops')}"
-        + (
-            f", base commands unanswered {s.get('base_commands_unanswered')}"
-            if s.get("base_commands_unanswered")
-            else ""
-        )
-    )
-    if s.get("arm_out"):
-        print("  ARM OUT: the arm is away from rest; the robot stayed landed and disarmed")
-    defects = s.get("defects")
-    if isinstance(defects, list):
-        for d in defects:
-            x, y, z = d["position_e"]
-            print(
-                f"  defect on {d['array']} pipe {d['pipe']} at ({x:.3f}, {y:.3f}, {z:.3f}) m "
-                f"(IP {d['inspection_point']}, reading {d['reading']:.2f})"
-            )
-    faults = s.get("faults")
-    if isinstance(faults, list):
-        for f in faults:
-            print(f"  fault {f['kind']} in phase {f['phase']}: {f['detail']} → {f['safe_state']}")
