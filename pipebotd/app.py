@@ -372,7 +372,7 @@ class Daemon:
                 if self.absent_devices:
                     log.warning("devices not emulated yet", devices=self.absent_devices)
             if main_job is None:
-                from pipebotd.mission.job import mission_job
+                from pipebotd.job import mission_job
 
                 main_job = mission_job
             job = main_job

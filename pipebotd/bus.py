@@ -21,13 +21,9 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from pydantic import BaseModel, ConfigDict
+from pipebotd.message import Message
 
-
-class Message(BaseModel):
-    """Base of the daemon's own messages: immutable, no unknown fields."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+__all__ = ["Bus", "BusDrops", "Envelope", "Listener", "Message", "Subscription"]
 
 
 class Envelope(NamedTuple):

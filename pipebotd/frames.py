@@ -10,6 +10,8 @@ Frames:
 - {P_i} pipe array i: origin at its landing point, X along the pipes, Z up; a pure
        yaw ``array_yaw`` about {E}'s Z.
 - NED / FRD: what PX4 speaks. NED = North, East, Down; FRD = forward, right, down.
+       Those conversions (positions, headings, attitudes) are the autopilot driver's:
+       ``drivers.autopilot.frames``, the one copy the daemon and the emulator fly on.
 
 A name ``a_T_b`` is the homogeneous transform that maps coordinates in {b} to {a}
 (p_a = a_T_b · p_b), the paper's notation.
@@ -26,11 +28,6 @@ import numpy.typing as npt
 Vec = npt.NDArray[np.float64]
 Mat = npt.NDArray[np.float64]
 VecLike = Vec | Sequence[float]
-
-# ENU → NED (and back: the matrix is its own inverse).
-_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-# FLU ↔ FRD: a half turn about the forward axis (its own inverse too).
-_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 
 
 def wrap_angle(angle_rad: float) -> float:
@@ -164,67 +161,6 @@ def yaw_e_to_p(yaw_e_rad: float, array_yaw_rad: float) -> float:
 
 def yaw_p_to_e(yaw_p_rad: float, array_yaw_rad: float) -> float:
     return wrap_angle(yaw_p_rad + array_yaw_rad)
-
-
-# --- ENU/FLU ⇄ NED/FRD (PX4) ------------------------------------------------------------
-
-
-def enu_to_ned(v_enu: VecLike) -> Vec:
-    """A position or velocity in {E} (East, North, Up) as PX4's local NED."""
-    out: Vec = _ENU_NED @ vec3(v_enu)
-    return out
-
-
-def ned_to_enu(v_ned: VecLike) -> Vec:
-    out: Vec = _ENU_NED @ vec3(v_ned)
-    return out
-
-
-def flu_to_frd(v_flu: VecLike) -> Vec:
-    out: Vec = _FLU_FRD @ vec3(v_flu)
-    return out
-
-
-def frd_to_flu(v_frd: VecLike) -> Vec:
-    out: Vec = _FLU_FRD @ vec3(v_frd)
-    return out
-
-
-def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
-    """Yaw CCW from East (ENU) → PX4 heading, clockwise from North (NED)."""
-    return wrap_angle(math.pi / 2.0 - yaw_enu_rad)
-
-
-def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
-    return wrap_angle(math.pi / 2.0 - yaw_ned_rad)
-
-
-def rpy_enu_flu_to_ned_frd(rpy_enu_flu: VecLike) -> Vec:
-    """Attitude of {B} (FLU in ENU) as PX4's roll/pitch/yaw (FRD in NED).
-
-    N_R_FRD = M · E_R_B · F with M the ENU→NED swap and F the FLU→FRD half turn;
-    for Z-Y-X Euler angles that is roll → roll, pitch → −pitch, yaw → π/2 − yaw.
-    """
-    roll, pitch, yaw = vec3(rpy_enu_flu)
-    return np.array([float(roll), -float(pitch), yaw_enu_to_ned(float(yaw))])
-
-
-def rpy_ned_frd_to_enu_flu(rpy_ned_frd: VecLike) -> Vec:
-    roll, pitch, yaw = vec3(rpy_ned_frd)
-    return np.array([float(roll), -float(pitch), yaw_ned_to_enu(float(yaw))])
-
-
-def rotation_ned_frd(rpy_ned_frd: VecLike) -> Mat:
-    """N_R_FRD from PX4's Euler angles (the same Z-Y-X convention)."""
-    return rotation_e_b(rpy_ned_frd)
-
-
-def matrix_enu_to_ned() -> Mat:
-    return _ENU_NED.copy()
-
-
-def matrix_flu_to_frd() -> Mat:
-    return _FLU_FRD.copy()
 
 
 # --- total-station fix → body ------------------------------------------------------------

@@ -24,8 +24,8 @@ from pipebotd.foxglove import (
     Time,
     Vector3,
 )
-from pipebotd.hil.world import site_geometry
 from pipebotd.planning.plan import Plan
+from pipebotd.site import site_geometry
 
 FRAME_E = "E"
 

@@ -31,7 +31,7 @@ from pipebotd.control.deploy import (
     positioning,
     retrieve_sequence,
 )
-from pipebotd.hil.world import site_geometry
+from pipebotd.site import site_geometry
 
 CFG = ArmControl()
 KIN = ArmKinematics(ArmGeometry.from_config(CFG))

@@ -9,9 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drivers.autopilot import frames as af
 from pipebotd import frames as fr
 from pipebotd.config.scenario import Scenario
-from pipebotd.hil.world import site_geometry
+from pipebotd.site import site_geometry
 
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
 half_pitch = st.floats(-1.5, 1.5, allow_nan=False)
@@ -83,23 +84,28 @@ def test_eq12_is_the_product_of_0_T_B_and_B_T_E(
 
 
 def test_enu_ned_positions_and_headings() -> None:
-    np.testing.assert_allclose(fr.enu_to_ned([1.0, 2.0, 3.0]), [2.0, 1.0, -3.0])
-    np.testing.assert_allclose(fr.ned_to_enu(fr.enu_to_ned([1.0, 2.0, 3.0])), [1.0, 2.0, 3.0])
-    assert fr.yaw_enu_to_ned(math.pi / 2) == pytest.approx(0.0)  # North
-    assert fr.yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)  # East
-    assert fr.yaw_ned_to_enu(fr.yaw_enu_to_ned(0.3)) == pytest.approx(0.3)
-    np.testing.assert_allclose(fr.flu_to_frd([1.0, 2.0, 3.0]), [1.0, -2.0, -3.0])
+    np.testing.assert_allclose(af.enu_to_ned([1.0, 2.0, 3.0]), [2.0, 1.0, -3.0])
+    np.testing.assert_allclose(af.ned_to_enu(af.enu_to_ned([1.0, 2.0, 3.0])), [1.0, 2.0, 3.0])
+    assert af.yaw_enu_to_ned(math.pi / 2) == pytest.approx(0.0)  # North
+    assert af.yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)  # East
+    assert af.yaw_ned_to_enu(af.yaw_enu_to_ned(0.3)) == pytest.approx(0.3)
+    np.testing.assert_allclose(af.body_rates_flu_to_frd([1.0, 2.0, 3.0]), [1.0, -2.0, -3.0])
+
+
+ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 
 
 @given(angle, half_pitch, angle)
 def test_px4_euler_angles_describe_the_same_attitude(roll: float, pitch: float, yaw: float) -> None:
+    """The driver's attitude conversion is N_R_FRD = M · E_R_B · F in this module's terms."""
     rpy = [roll, pitch, yaw]
     r_enu_flu = fr.rotation_e_b(rpy)
-    expected = fr.matrix_enu_to_ned() @ r_enu_flu @ fr.matrix_flu_to_frd()
-    r_ned_frd = fr.rotation_ned_frd(fr.rpy_enu_flu_to_ned_frd(rpy))
+    expected = ENU_TO_NED @ r_enu_flu @ FLU_TO_FRD
+    r_ned_frd = fr.rotation_e_b(af.rpy_flu_enu_to_frd_ned(rpy))
     np.testing.assert_allclose(r_ned_frd, expected, atol=1e-9)
     np.testing.assert_allclose(
-        fr.rotation_e_b(fr.rpy_ned_frd_to_enu_flu(fr.rpy_enu_flu_to_ned_frd(rpy))),
+        fr.rotation_e_b(af.rpy_frd_ned_to_flu_enu(af.rpy_flu_enu_to_frd_ned(rpy))),
         r_enu_flu,
         atol=1e-9,
     )

@@ -22,11 +22,11 @@ from hypothesis import strategies as st
 from mission_plans import inspection_plan
 
 from pipebotd.mission import task_manager as tm
+from pipebotd.mission.control import MissionRefused, MissionStatus
 from pipebotd.operator import ctl
 from pipebotd.operator.handler import TaskManagerHandler
 from pipebotd.operator.protocol import BaseTeleop, OperatorStatus, ProtocolError, parse_request
 from pipebotd.operator.server import OperatorError, OperatorServer, RequestRefused
-from pipebotd.operator.status import mission_status
 from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,8 +48,8 @@ class Control:
         self.actions += out
         return out
 
-    def status(self) -> OperatorStatus:
-        return mission_status(
+    def status(self) -> MissionStatus:
+        return MissionStatus(
             self.state,
             elapsed_s=83.2,
             position_e=(1.0, 2.5, 0.4),
@@ -61,12 +61,12 @@ class Control:
     def describe(self) -> str:
         return tm.describe(self.state)
 
-    async def base_teleop(self, teleop: BaseTeleop) -> str:
+    async def base_teleop(self, speed: float, steering_deg: float, duration_s: float) -> str:
         refusal = tm.base_teleop_refusal(self.state)
         if refusal:
-            raise RequestRefused(refusal)
-        self.teleops.append(teleop)
-        return f"rolling base: {teleop.speed} m/s, {teleop.steering}° for {teleop.duration} s"
+            raise MissionRefused(refusal)
+        self.teleops.append(BaseTeleop(speed=speed, steering=steering_deg, duration=duration_s))
+        return f"rolling base: {speed} m/s, {steering_deg}° for {duration_s} s"
 
 
 @pytest.fixture

@@ -26,7 +26,6 @@ from hypothesis import strategies as st
 
 from pipebotd.config import load_scenario
 from pipebotd.config.scenario import PipeArray, Scenario
-from pipebotd.hil.world import ArrayGeometry, site_geometry
 from pipebotd.planning import ROBOT_LANDED_HEIGHT_M, PlanningError, plan_mission
 from pipebotd.planning.cli import plan_cli
 from pipebotd.planning.geometry import segment_segment_distance
@@ -35,6 +34,7 @@ from pipebotd.planning.mission import path_cost, smooth_path
 from pipebotd.planning.plan import Plan, Segment, SegmentKind
 from pipebotd.planning.pphr import RrtStarTree, sampling_threshold
 from pipebotd.planning.search import exact_path
+from pipebotd.site import ArrayGeometry, site_geometry
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 Array = npt.NDArray[np.float64]

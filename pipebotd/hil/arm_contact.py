@@ -27,8 +27,9 @@ from pipebotd.config.models import ArmControl
 from pipebotd.control.arm import GUIDE, ArmGeometry, ArmJoints, ArmKinematics
 from pipebotd.control.clearance import Pipe, link_clearances
 from pipebotd.frames import point_0_to_e
-from pipebotd.hil.world import Vec, World
+from pipebotd.hil.world import World
 from pipebotd.log import get_logger
+from pipebotd.site import Vec
 
 log = get_logger("pipebotd.hil.arm_contact")
 

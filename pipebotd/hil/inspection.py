@@ -22,7 +22,8 @@ import numpy as np
 from pipebotd.config.models import ArmControl
 from pipebotd.control.arm import GUIDE, ArmGeometry, ArmKinematics
 from pipebotd.frames import point_0_to_e
-from pipebotd.hil.world import ArrayGeometry, Vec, World
+from pipebotd.hil.world import World
+from pipebotd.site import ArrayGeometry, Vec
 
 CONTACT_TOLERANCE_M = 0.03
 """The probe senses the surface up to this far away (a non-contact eddy-current or

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pipebotd.bus import Message
+from pipebotd.message import Message
 
 Vec3 = tuple[float, float, float]
 

@@ -33,6 +33,7 @@ from pipebotd.mission import task_manager as tm
 from pipebotd.mission.arm_ops import ArmError, ArmIo, kinematics
 from pipebotd.mission.arm_recovery import NoWayBack, at_rest
 from pipebotd.mission.console import progress_line, stamped
+from pipebotd.mission.control import MissionRefused, MissionStatus
 from pipebotd.mission.errors import ArmTripped, OffboardRefused, PhaseError
 from pipebotd.mission.estimate import Estimate, estimate
 from pipebotd.mission.executors.flight import FlightExecutor
@@ -42,9 +43,6 @@ from pipebotd.mission.failsafe import FailsafeDetector
 from pipebotd.mission.journal import Journal, PhaseDurations
 from pipebotd.mission.messages import Fault, RunSummary
 from pipebotd.mission.monitor import Monitor
-from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
-from pipebotd.operator.server import RequestRefused
-from pipebotd.operator.status import mission_status
 from pipebotd.planning.plan import Plan, SegmentKind
 from pipebotd.scene import mission_scene
 
@@ -89,7 +87,7 @@ class MissionOutcome:
 
 
 class MissionRunner:
-    """Implements ``pipebotd.operator.handler.MissionControl``."""
+    """Implements ``pipebotd.operator.handler.MissionControl`` (without importing it)."""
 
     def __init__(
         self,
@@ -206,12 +204,12 @@ class MissionRunner:
         self._report_state()
         return actions
 
-    def status(self) -> OperatorStatus:
+    def status(self) -> MissionStatus:
         est = self._estimate()
         fix = self.dev.station.latest_fix
         ap = self.dev.autopilot
         battery = ap.battery_fraction
-        return mission_status(
+        return MissionStatus(
             self.state,
             elapsed_s=self._elapsed(),
             position_e=est.position_e if est else None,
@@ -224,23 +222,24 @@ class MissionRunner:
     def describe(self) -> str:
         return tm.describe(self.state)
 
-    async def base_teleop(self, teleop: BaseTeleop) -> str:
+    async def base_teleop(self, speed: float, steering_deg: float, duration_s: float) -> str:
+        """Drive the base by hand; MissionRefused when the state does not allow it."""
         refusal = tm.base_teleop_refusal(self.state)
         if refusal is not None:
-            raise RequestRefused(refusal)
+            raise MissionRefused(refusal)
         if self._teleop_task is not None and not self._teleop_task.done():
             self._teleop_task.cancel()
         robot = self.cfg.robot
-        v = max(-robot.v_max_m_s, min(robot.v_max_m_s, teleop.speed))
+        v = max(-robot.v_max_m_s, min(robot.v_max_m_s, speed))
         steer = math.radians(
-            max(-robot.steering_max_deg, min(robot.steering_max_deg, teleop.steering))
+            max(-robot.steering_max_deg, min(robot.steering_max_deg, steering_deg))
         )
         self._teleop_task = self._spawn(
-            self.roller.teleop(v, steer, teleop.duration), name="base-teleop"
+            self.roller.teleop(v, steer, duration_s), name="base-teleop"
         )
         return (
             f"driving the base at {v:.3f} m/s, steering {math.degrees(steer):.1f}° "
-            f"for {teleop.duration:.1f} s"
+            f"for {duration_s:.1f} s"
         )
 
     # ------------------------------------------------------------------ the run

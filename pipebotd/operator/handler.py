@@ -3,7 +3,8 @@
 The runner owns the mission state; it exposes a :class:`MissionControl` (step the
 machine with an event and perform the actions; report the status; drive the
 base by hand) and this adapter turns operator requests into task-manager events,
-refusals (``Rejected`` actions) into :class:`RequestRefused`.
+and the mission's refusals (``Rejected`` actions, :class:`MissionRefused`) into
+:class:`RequestRefused`; the mission's status into the protocol's.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
+from pipebotd.mission.control import MissionRefused, MissionStatus
 from pipebotd.mission.task_manager import (
     Action,
     Event,
@@ -23,6 +25,7 @@ from pipebotd.mission.task_manager import (
 )
 from pipebotd.operator.protocol import BaseTeleop, OperatorStatus
 from pipebotd.operator.server import RequestRefused
+from pipebotd.operator.status import mission_status
 
 
 class MissionControl(Protocol):
@@ -30,14 +33,14 @@ class MissionControl(Protocol):
         """Step the task manager with `event`, start performing the actions, return them."""
         ...
 
-    def status(self) -> OperatorStatus: ...
+    def status(self) -> MissionStatus: ...
 
     def describe(self) -> str:
         """The task manager's one-line state (task_manager.describe)."""
         ...
 
-    async def base_teleop(self, teleop: BaseTeleop) -> str:
-        """Drive the base; RequestRefused if not allowed (task_manager.base_teleop_refusal)."""
+    async def base_teleop(self, speed: float, steering_deg: float, duration_s: float) -> str:
+        """Drive the base; MissionRefused if not allowed (task_manager.base_teleop_refusal)."""
         ...
 
 
@@ -57,7 +60,16 @@ class TaskManagerHandler:
         return self.control.describe()
 
     async def status(self) -> OperatorStatus:
-        return self.control.status()
+        s = self.control.status()
+        return mission_status(
+            s.state,
+            elapsed_s=s.elapsed_s,
+            position_e=s.position_e,
+            fix_quality=s.fix_quality,
+            battery_fraction=s.battery_fraction,
+            battery_voltage_v=s.battery_voltage_v,
+            alarms=s.alarms,
+        )
 
     async def start(self) -> str:
         """Begin the mission (the daemon on the robot waits for this; the dry-run starts)."""
@@ -79,4 +91,7 @@ class TaskManagerHandler:
         return self._submit(OperatorReturnHome())
 
     async def base_teleop(self, teleop: BaseTeleop) -> str:
-        return await self.control.base_teleop(teleop)
+        try:
+            return await self.control.base_teleop(teleop.speed, teleop.steering, teleop.duration)
+        except MissionRefused as exc:
+            raise RequestRefused(str(exc)) from exc

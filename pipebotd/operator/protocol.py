@@ -18,7 +18,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pipebotd.bus import Message
+from pipebotd.message import Message
 
 REQUESTS = ("status", "pause", "resume", "abort", "return-home", "base-teleop", "start")
 MAX_LINE_BYTES = 4096

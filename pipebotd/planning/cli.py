@@ -77,7 +77,7 @@ def draw_plan(scenario: Scenario, plan: Plan, out: Path) -> None:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Rectangle
 
-    from pipebotd.hil.world import site_geometry
+    from pipebotd.site import site_geometry
 
     fig, (top, side) = plt.subplots(1, 2, figsize=(13, 6))
     lo, hi = scenario.workspace_min_e, scenario.workspace_max_e

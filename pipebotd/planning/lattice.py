@@ -48,7 +48,6 @@ import numpy as np
 import numpy.typing as npt
 
 from pipebotd.config.scenario import PlannerParams, Scenario
-from pipebotd.hil.world import ArrayGeometry, site_geometry
 from pipebotd.planning.errors import ScenarioError
 from pipebotd.planning.geometry import (
     point_box_distance,
@@ -56,6 +55,7 @@ from pipebotd.planning.geometry import (
     segment_hits_box,
     segment_segment_distance,
 )
+from pipebotd.site import ArrayGeometry, site_geometry
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]

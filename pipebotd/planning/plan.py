@@ -12,7 +12,7 @@ from enum import StrEnum
 
 from pydantic import Field
 
-from pipebotd.bus import Message
+from pipebotd.message import Message
 
 
 class SegmentKind(StrEnum):

@@ -265,7 +265,7 @@ def _pipes(rec: Recording) -> list[Array]:
         return []
     try:
         from pipebotd.config.scenario import Scenario
-        from pipebotd.hil.world import site_geometry
+        from pipebotd.site import site_geometry
 
         sc = Scenario.model_validate_json(raw)
     except Exception:  # a recording from another version: draw without the pipes

@@ -43,7 +43,6 @@ from pipebotd.foxglove import (
     SceneUpdate,
     Time,
 )
-from pipebotd.hil.world import ArrayGeometry, site_geometry
 from pipebotd.mission import task_manager as tm
 from pipebotd.mission.messages import (
     BaseSample,
@@ -58,6 +57,7 @@ from pipebotd.mission.messages import (
 from pipebotd.planning.plan import Plan, Segment, SegmentKind
 from pipebotd.recorder import Recorder
 from pipebotd.scene import body_frames, body_pose, site_frames, site_scene
+from pipebotd.site import ArrayGeometry, site_geometry
 
 Event = tuple[str, object, int]
 Vec = tuple[float, float, float]

@@ -1,18 +1,25 @@
 """The daemon's main job: plan, bring the devices up, fly the mission, report.
 
 ``mission_job`` is what ``pipebotd`` and ``pipebotd --dry-run`` run inside
-:class:`pipebotd.app.Daemon`: the planner in a worker thread (it is pure numpy
+:class:`pipebotd.app.Daemon` (which it sees as the :class:`Daemon` protocol, so it does
+not import the app that imports it): the planner in a worker thread (it is pure numpy
 and would stall the loop), the five device clients, the operator socket, the
-systemd notifications and the :class:`MissionRunner`.
+systemd notifications and the :class:`MissionRunner`. It is the one place that wires
+the mission to the operator (neither imports the other's side: see the import contracts
+in pyproject.toml), so it lives beside the app, not in ``pipebotd.mission``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
+from pipebotd.bus import Bus
+from pipebotd.config.models import PipebotConfig
+from pipebotd.config.scenario import Scenario
 from pipebotd.devices import Devices
 from pipebotd.log import get_logger
 from pipebotd.mission.console import print_mission_summary
@@ -24,10 +31,39 @@ from pipebotd.planning.errors import PlanningError
 from pipebotd.planning.mission import plan_mission
 from pipebotd.sdnotify import SdNotifier
 
-if TYPE_CHECKING:
-    from pipebotd.app import Daemon
-
 log = get_logger("pipebotd.mission")
+
+
+class JobOptions(Protocol):
+    @property
+    def dry_run(self) -> bool: ...
+    @property
+    def record_dir(self) -> Path | None: ...
+    @property
+    def duration_s(self) -> float | None: ...
+
+
+class Daemon(Protocol):
+    """What the job needs of the daemon that runs it (``pipebotd.app.Daemon``)."""
+
+    on_alarm: Callable[[str], object] | None
+
+    @property
+    def config(self) -> PipebotConfig: ...
+    @property
+    def scenario(self) -> Scenario: ...
+    @property
+    def options(self) -> JobOptions: ...
+    @property
+    def bus(self) -> Bus: ...
+    @property
+    def hil_ports(self) -> dict[str, str]: ...
+    @property
+    def summary(self) -> dict[str, Any]: ...
+    @property
+    def recording_alarm(self) -> str | None: ...
+
+    def status(self, state: str, detail: str = "") -> None: ...
 
 
 def console(line: str) -> None:
