@@ -69,7 +69,3 @@ def hil_dir(tmp_path: Path) -> Iterator[Path]:
     d = tmp_path / "hil"
     d.mkdir()
     yield d
-
-
-def pytest_configure(config: pytest.Config) -> None:
-    os.environ.setdefault("PIPEBOT_TESTING", "1")

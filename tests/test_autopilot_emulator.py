@@ -259,7 +259,11 @@ def test_garbage_never_crashes_the_emulator(data: bytes) -> None:
     px4.feed(data)
     px4.feed(data + valid)
     px4.feed(bytes(b ^ 0x55 for b in valid))
-    assert px4.stats.rx_messages >= 0
+    # Nor does it wedge the parser: once past whatever frame the garbage claimed to start
+    # (at most 280 bytes of MAVLink 2), a run of valid frames is read again.
+    before = px4.stats.rx_messages
+    px4.feed(valid * (300 // len(valid) + 2))
+    assert px4.stats.rx_messages > before
 
 
 @pytest.mark.hil

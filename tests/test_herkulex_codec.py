@@ -262,10 +262,9 @@ def test_reader_flush_returns_partial() -> None:
 
 def test_reader_skips_leading_garbage() -> None:
     items = PacketReader().feed(b"\x01\x02\xff" + Stat(1).to_bytes())
-    assert items == [Garbage(b"\x01\x02\xff"), Packet(1, Command.STAT)] or items == [
-        Garbage(b"\x01\x02"),
-        Packet(1, Command.STAT),
-    ]
+    # The stray 0xFF before the real header is garbage too: FF FF FF is not a header
+    # followed by a valid size, so the hunt moves one byte on.
+    assert items == [Garbage(b"\x01\x02\xff"), Packet(1, Command.STAT)]
 
 
 # --------------------------------------------------------------------------- fuzz

@@ -650,9 +650,8 @@ def test_arm_fault_continue_skips_the_inspection_and_completes() -> None:
     assert t.state.mode is Mode.COMPLETED
     assert t.state.skipped_inspections == (4,)
     assert 4 not in t.state.done_phases and 9 in t.state.done_phases
-    assert t.started()[-9:] == [5, 6, 7, 8, 9, 10, 11, 12][-9:] or t.started()[5:] == list(
-        range(5, 13)
-    )
+    # The fault came during phase 4 (started once, never again); 5 to 12 ran once each.
+    assert t.started() == list(range(13))
     (fin,) = finishes(t.actions)
     assert fin.outcome is Outcome.SUCCESS and "skipped in phases [4]" in fin.reason
 

@@ -29,7 +29,6 @@ from drivers.rolling_base.codec import (
     PROTOCOL_MAJOR,
     Ack,
     BaseState,
-    Disable,
     Drive,
     EmergencyStop,
     Enable,
@@ -253,9 +252,6 @@ class RollingBaseClient(TransactionClient):
     async def enable(self) -> None:
         """Enable the servos with our firmware command timeout."""
         await self._command(Enable(self.firmware_timeout_ms), idempotent=True)
-
-    async def disable(self) -> None:
-        await self._command(Disable(), idempotent=True)
 
     async def command(
         self, speed_m_s: float, steering_rad: float, *, retry: bool = False

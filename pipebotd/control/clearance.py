@@ -87,13 +87,6 @@ def link_clearances(
     return out
 
 
-def arm_clearance_m(
-    kin: ArmKinematics, q: ArmJoints, pipes: Iterable[Pipe], link_radius_m: float
-) -> float:
-    """The arm's smallest link clearance from the pipes at configuration q."""
-    return min(link_clearances(arm_links_0(kin, q), pipes, link_radius_m).values())
-
-
 def pipes_beside_gap_0(
     gap_y0: float,
     axis_z0: float,

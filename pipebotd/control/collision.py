@@ -3,7 +3,7 @@
 ε_TCP above ``threshold_m`` for ``samples_to_trip`` consecutive samples, or any
 servo reporting overload, trips the detector once; it stays tripped (latched)
 until ``reset()``. The caller stops the trajectory, holds the servos where they
-are (``hold_goals``) and publishes the trip.
+are (the measured joints as goals) and publishes the trip.
 """
 
 from __future__ import annotations
@@ -97,8 +97,3 @@ class CollisionDetector:
             overloaded,
         )
         return self.trip
-
-
-def hold_goals(measured: ArmJoints) -> ArmJoints:
-    """Goals that hold the arm where it is after a trip (sent with a short playtime)."""
-    return measured

@@ -56,15 +56,6 @@ class DeployPoses:
         )
 
 
-def default_poses() -> DeployPoses:
-    r = math.radians
-    return DeployPoses(
-        rest=ArmJoints(0.0, r(90.0), 0.0, r(150.0), 0.0, 0.0),
-        lifted=ArmJoints(0.0, r(120.0), 0.0, 0.0, 0.0, 0.0),
-        through_gap=ArmJoints(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-    )
-
-
 def _at_guide(q: ArmJoints, d0: float) -> ArmJoints:
     d = q.as_dict()
     d["linear_guide"] = d0

@@ -338,10 +338,6 @@ class TrajectoryGenerator:
         k = min(len(self._goals) - 1, max(0, math.floor(t_s / self.period_s + 1e-9)))
         return self._goals[k]
 
-    def reference_at(self, t_s: float) -> Vec:
-        k = min(len(self._goals) - 1, max(0, math.floor(t_s / self.period_s + 1e-9)))
-        return np.asarray(self._goals[k].r_ref_0, dtype=float)
-
 
 def _cartesian_goals(
     kinematics: ArmKinematics,

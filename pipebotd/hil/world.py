@@ -18,7 +18,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from pipebotd.config.scenario import Scenario
-from pipebotd.site import ArrayGeometry, Vec, site_geometry
+from pipebotd.site import Vec, site_geometry
 
 Contact = Literal["air", "ground", "array"]
 
@@ -81,13 +81,6 @@ class World:
     def step(self, dt_s: float) -> None:
         for p in self.participants:
             p.step(self, dt_s)
-
-    def array_below(self, p_e: Vec) -> ArrayGeometry | None:
-        """The array whose footprint holds p_e's horizontal position, if any."""
-        for a in self.arrays:
-            if a.contains_xy(p_e):
-                return a
-        return None
 
     def snapshot(self) -> dict[str, object]:
         v = self.vehicle
