@@ -1,20 +1,28 @@
 """The daemon's main job: plan, bring the devices up, fly the mission, report.
 
 ``mission_job`` is what ``pipebotd`` and ``pipebotd --dry-run`` run inside
-:class:`pipebotd.app.Daemon`: the planner in a worker thread (it is pure numpy
+:class:`pipebotd.app.Daemon` (which it sees as the :class:`Daemon` protocol, so it does
+not import the app that imports it): the planner in a worker thread (it is pure numpy
 and would stall the loop), the five device clients, the operator socket, the
-systemd notifications and the :class:`MissionRunner`.
+systemd notifications and the :class:`MissionRunner`. It is the one place that wires
+the mission to the operator (neither imports the other's side: see the import contracts
+in pyproject.toml), so it lives beside the app, not in ``pipebotd.mission``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
+from pipebotd.bus import Bus
+from pipebotd.config.models import PipebotConfig
+from pipebotd.config.scenario import Scenario
 from pipebotd.devices import Devices, Px4Geofence
 from pipebotd.log import get_logger
+from pipebotd.mission.console import print_mission_summary
 from pipebotd.mission.preflight_readings import PreflightGatherer
 from pipebotd.mission.runner import MissionRunner, RunnerOptions
 from pipebotd.mission.task_manager import PlanError
@@ -22,12 +30,44 @@ from pipebotd.operator.handler import TaskManagerHandler
 from pipebotd.operator.server import OperatorError, OperatorServer
 from pipebotd.planning.errors import PlanningError
 from pipebotd.planning.mission import plan_mission
+from pipebotd.recorder import Recorder
 from pipebotd.sdnotify import SdNotifier
 
-if TYPE_CHECKING:
-    from pipebotd.app import Daemon
-
 log = get_logger("pipebotd.mission")
+
+
+class JobOptions(Protocol):
+    @property
+    def dry_run(self) -> bool: ...
+    @property
+    def record_dir(self) -> Path | None: ...
+    @property
+    def duration_s(self) -> float | None: ...
+
+
+class Daemon(Protocol):
+    """What the job needs of the daemon that runs it (``pipebotd.app.Daemon``)."""
+
+    on_alarm: Callable[[str], object] | None
+
+    @property
+    def config(self) -> PipebotConfig: ...
+    @property
+    def scenario(self) -> Scenario: ...
+    @property
+    def options(self) -> JobOptions: ...
+    @property
+    def bus(self) -> Bus: ...
+    @property
+    def hil_ports(self) -> dict[str, str]: ...
+    @property
+    def summary(self) -> dict[str, Any]: ...
+    @property
+    def recording_alarm(self) -> str | None: ...
+    @property
+    def recorder(self) -> Recorder | None: ...
+
+    def status(self, state: str, detail: str = "") -> None: ...
 
 
 def _preflight(daemon: Daemon, devices: Devices) -> PreflightGatherer:
@@ -160,37 +200,3 @@ def _fail(daemon: Daemon, reason: str) -> int:
     print(f"pipebotd: {reason}", file=sys.stderr, flush=True)
     daemon.summary["failure"] = reason
     return 1
-
-
-def print_mission_summary(s: dict[str, object]) -> None:
-    ok = "SUCCESS" if s.get("success") else "FAILURE"
-    print(f"\n== mission {ok}: {s.get('reason')} ({s.get('duration_s')} s) ==", flush=True)
-    phases = s.get("phases")
-    if isinstance(phases, list):
-        for p in phases:
-            print(
-                f"  {p['index'] + 1:>2} {p['name']:<40} {p['state']:<11} {p['duration_s']:7.1f} s"
-            )
-    print(
-        f"  flown {s.get('distance_flown_m')} m, rolled {s.get('distance_rolled_m')} m, "
-        f"energy {s.get('energy_j')} J, bus drops {s.get('drops')}"
-        + (
-            f", base commands unanswered {s.get('base_commands_unanswered')}"
-            if s.get("base_commands_unanswered")
-            else ""
-        )
-    )
-    if s.get("arm_out"):
-        print("  ARM OUT: the arm is away from rest; the robot stayed landed and disarmed")
-    defects = s.get("defects")
-    if isinstance(defects, list):
-        for d in defects:
-            x, y, z = d["position_e"]
-            print(
-                f"  defect on {d['array']} pipe {d['pipe']} at ({x:.3f}, {y:.3f}, {z:.3f}) m "
-                f"(IP {d['inspection_point']}, reading {d['reading']:.2f})"
-            )
-    faults = s.get("faults")
-    if isinstance(faults, list):
-        for f in faults:
-            print(f"  fault {f['kind']} in phase {f['phase']}: {f['detail']} → {f['safe_state']}")
