@@ -125,7 +125,7 @@ async def test_ping_reports_version_kind_and_range(hil_dir: Path, paper_scenario
     async with chain(hil_dir, paper_scenario) as c:
         p1 = await c.bus.ping(1)
         p3 = await c.bus.ping(3)
-        assert (p1.protocol_major, p1.protocol_minor) == (1, 1)
+        assert (p1.protocol_major, p1.protocol_minor) == (1, 2)
         assert p1.kind == JointKind.ROTARY and p3.kind == JointKind.LINEAR
         assert p3.range_min == -300_000 and p3.range_max == 300_000
         assert p1.status & Status.RESET
@@ -431,7 +431,7 @@ async def test_probe_reads_the_configured_defect(hil_dir: Path, paper_scenario: 
     async with chain(hil_dir, paper_scenario) as c:
         world, bus = c.world, c.bus
         ping = await bus.ping(PROBE)
-        assert ping.kind == JointKind.PROBE and (ping.protocol_major, ping.protocol_minor) == (1, 1)
+        assert ping.kind == JointKind.PROBE and (ping.protocol_major, ping.protocol_minor) == (1, 2)
         # Arm hanging, vehicle on the ground at home: free air.
         far = await bus.read_probe()
         assert far.reading == 0.0 and not far.contact
@@ -526,3 +526,67 @@ async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
             await bus.read_state(PROBE)
         with pytest.raises(MicroServoRefused):
             await bus.set_address(1, PROBE)  # taken by the probe
+
+
+async def test_sync_read_reads_every_board_with_one_request(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    """v1.2 boards (learnt by PING) are read with one SYNC_READ, three replies in turn."""
+    async with chain(hil_dir, paper_scenario) as c:
+        addrs = list(JOINTS.values())
+        assert not c.bus.sync_read_ok(addrs)  # not identified yet: one READ_STATE each
+        one_by_one = await c.bus.read_joint_states()
+        seen = c.emulator.requests_seen
+        assert seen == 3
+        await c.bus.identify([*addrs, PROBE])
+        assert c.emulator.requests_seen == seen + 4
+        assert c.bus.sync_read_ok(addrs) and not c.bus.sync_read_ok([*addrs, PROBE])
+        seen = c.emulator.requests_seen
+        tx = len(c.rec.raw("tx"))
+        states = await c.bus.read_joint_states()
+        assert c.emulator.requests_seen == seen + 1 and len(c.rec.raw("tx")) == tx + 1
+        frame = bytes.fromhex(c.rec.raw("tx")[-1].data_hex)
+        assert frame[2:4] == bytes((BROADCAST, 0x0A)) and frame[6:9] == bytes(addrs)
+        assert states.keys() == one_by_one.keys() == set(JOINTS)
+        for name, st in states.items():
+            assert st.addr == JOINTS[name] and st.joint == name
+            assert st.position == pytest.approx(one_by_one[name].position, abs=1e-3)
+        published = [m for t, m in c.rec.messages if t == "microservo/state"]
+        assert len(published) == 6  # one state per board per read, as before
+        assert c.bus.late_replies == 0 and c.bus.timeouts == 0
+
+
+async def test_sync_read_missing_or_corrupt_reply_is_retried(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    async with chain(hil_dir, paper_scenario, timeout_s=0.05) as c:
+        addrs = list(JOINTS.values())
+        await c.bus.identify(addrs)
+        # one of the three replies lost: the attempt misses and is retried whole
+        c.emulator.faults.update({"drop_reply_prob": 1.0})
+        with pytest.raises(MicroServoTimeout):
+            await c.bus.read_states(addrs)
+        assert c.bus.silent
+        c.emulator.faults.update({"drop_reply_prob": 0.0, "corrupt_next": 1})
+        # a corrupted reply fails the attempt at once (any listed board's) and is retried
+        assert (await c.bus.read_states(addrs)).keys() == set(addrs)
+        assert not c.bus.silent and c.bus.retries_done >= 1
+        # a late SYNC_READ is told from the next attempt by its seq: counted, never taken
+        c.emulator.faults.update({"late_next": 3, "late_s": 0.07})
+        timeouts = c.bus.timeouts
+        assert (await c.bus.read_states(addrs)).keys() == set(addrs)
+        assert c.bus.timeouts == timeouts + 1
+        await wait_until(lambda: c.bus.late_replies >= 1)
+        assert not c.bus.silent
+
+
+async def test_sync_read_refusals(hil_dir: Path, paper_scenario: Scenario) -> None:
+    """The probe listed answers NAK in its turn; SYNC_READ sent to one board is refused."""
+    async with chain(hil_dir, paper_scenario) as c:
+        await c.bus.identify([1, 2, PROBE])
+        c.bus.kinds[PROBE] = JointKind.ROTARY  # pretend, to have the client list it
+        with pytest.raises(MicroServoRefused) as exc:
+            await c.bus.read_states([1, 2, PROBE])
+        assert exc.value.nak.reason == NakReason.UNKNOWN_COMMAND and exc.value.nak.addr == PROBE
+        assert c.bus.late_replies == 0
+        assert (await c.bus.ping(1)).addr == 1  # the line is free and answering

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from drivers.microservo.codec import (
     BROADCAST,
     BadCrc,
+    BadLength,
     ClearFaults,
     Cmd,
     Frame,
@@ -38,6 +39,7 @@ from drivers.microservo.codec import (
     StatusReply,
     Stop,
     SyncGoal,
+    SyncRead,
     TorqueMode,
     crc16,
     decode,
@@ -308,3 +310,26 @@ def test_fuzz_hypothesis_binary(data: bytes) -> None:
             with contextlib.suppress(MicroServoCodecError):
                 decode(item)
     assert len(r) <= 56
+
+
+def test_spec_sync_read_examples() -> None:
+    ex = {d.strip(): bytes.fromhex(h) for d, h in spec_examples()}
+    request = ex["SYNC_READ of servos 1, 2, 3, seq 14"]
+    assert to_bytes(SyncRead((1, 2, 3), 14)) == request
+    assert decode_bytes(request) == SyncRead((1, 2, 3), 14)
+    reply = ex["its first reply, from 1: torque on, in position, at 0, 5 mA"]
+    assert decode_bytes(reply) == StateReply(1, 0x0006, 0, 0, 5, 14)
+
+
+def test_sync_read_limits() -> None:
+    with pytest.raises(MicroServoCodecError):
+        SyncRead(()).to_frame()
+    with pytest.raises(MicroServoCodecError):
+        SyncRead(tuple(range(1, 11))).to_frame()
+    with pytest.raises(MicroServoCodecError):
+        SyncRead((1, 1)).to_frame()
+    with pytest.raises(MicroServoCodecError):
+        SyncRead((BROADCAST,)).to_frame()
+    assert SyncRead(tuple(range(1, 10))).to_frame().addr == BROADCAST
+    with pytest.raises(BadLength):
+        decode(Frame(BROADCAST, Cmd.SYNC_READ, 1, b""))

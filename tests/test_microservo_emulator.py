@@ -23,6 +23,7 @@ from drivers.microservo.codec import (
     Status,
     StatusReply,
     SyncGoal,
+    SyncRead,
     TorqueMode,
     decode,
 )
@@ -142,3 +143,27 @@ def test_rx_error_only_for_what_the_spec_lists() -> None:
     assert isinstance(bad_length, Nak) and bad_length.reason == NakReason.BAD_LENGTH
     assert bench.status(1) & Status.RX_ERROR
     assert not bench.status(2) & Status.RX_ERROR  # only the addressed board saw it as its own
+
+
+def test_sync_read_replies_in_the_order_listed() -> None:
+    """Spec §5.2: each listed board its READ_STATE reply, in turn, with the request's seq;
+    an absent board's turn passes, the probe answers NAK, a duplicate list is ignored."""
+    bench = Bench()
+    replies = bench.send(SyncRead((2, 9, 1, 4), 33).to_frame().to_bytes())
+    assert [type(r) for r in replies] == [StateReply, StateReply, Nak]
+    assert [(r.addr, r.seq) for r in replies] == [(2, 33), (1, 33), (4, 33)]
+    nak = replies[2]
+    assert isinstance(nak, Nak)
+    assert (nak.rejected, nak.reason) == (Cmd.SYNC_READ, NakReason.UNKNOWN_COMMAND)
+    assert replies[0] == bench.emu.servos[2].state_reply(33)
+    assert bench.send(bench.frame(BROADCAST, Cmd.SYNC_READ, bytes((1, 1)))) == []
+    assert bench.send(bench.frame(BROADCAST, Cmd.SYNC_READ, b"")) == []
+    assert not bench.status(1) & Status.RX_ERROR  # ignored by all, nothing latched
+
+
+def test_sync_read_unicast_is_refused() -> None:
+    bench = Bench()
+    (reply,) = bench.send(bench.frame(1, Cmd.SYNC_READ, bytes((1, 2))))
+    assert isinstance(reply, Nak) and reply.addr == 1
+    assert (reply.rejected, reply.reason) == (Cmd.SYNC_READ, NakReason.BAD_VALUE)
+    assert bench.send(bench.frame(9, Cmd.SYNC_READ, bytes((1, 2)))) == []

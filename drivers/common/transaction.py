@@ -74,6 +74,15 @@ T = TypeVar("T")
 Severity = Literal["debug", "info", "warning", "error"]
 
 
+class _Expired(Exception):
+    """An attempt's deadline passed before its reply (set on its future by the timer)."""
+
+
+def _expire(future: asyncio.Future[Any]) -> None:
+    if not future.done():
+        future.set_exception(_Expired())
+
+
 class ChainArbiter:
     """A lock for a half-duplex chain whose waiters are served by priority, then FIFO."""
 
@@ -166,10 +175,15 @@ class Attempt(Generic[R]):
     """One attempt's bytes and how to recognise its reply (built afresh per attempt)."""
 
     data: bytes
-    matches: Callable[[R], bool] | None = None
-    """``None``: no reply will come (a broadcast, or an ACK policy that sends none)."""
+    matches: Callable[[R], bool | None] | None = None
+    """``None``: no reply will come (a broadcast, or an ACK policy that sends none). The
+    matcher answers True for the reply that completes the attempt, False for one that is
+    not its own, and None for one of its own that does not complete it yet (a request
+    several boards answer in turn, micro-servo SYNC_READ): that one is consumed, neither
+    an answer nor a late reply."""
     key: Hashable = None
-    """What a corrupted frame can still name (servo ID, transaction id), for ``fail``."""
+    """What a corrupted frame can still name (servo ID, transaction id), for ``fail``; a
+    frozenset for an attempt several boards answer (any of them fails it)."""
     note: str = ""
     """Published with the tx :class:`RawFrame`."""
     hold_s: float = 0.0
@@ -180,14 +194,14 @@ class Attempt(Generic[R]):
 
 @dataclass
 class _Pending(Generic[R]):
-    matches: Callable[[R], bool]
+    matches: Callable[[R], bool | None]
     key: Hashable
     future: asyncio.Future[R]
 
 
 @dataclass
 class _Stale(Generic[R]):
-    matches: Callable[[R], bool]
+    matches: Callable[[R], bool | None]
     until_s: float
 
 
@@ -300,15 +314,20 @@ class Transactor(Generic[R]):
         """A decoded reply from the wire: True if it answered the pending attempt."""
         now = self._now()
         for i, stale in enumerate(self._stale):
-            if stale.until_s >= now and stale.matches(reply):
+            if stale.until_s >= now and stale.matches(reply) is not False:
                 del self._stale[i]
                 self._late(reply, "reply to an attempt that timed out")
                 self._wake_drain()
                 return False
         for p in self._pending:
-            if not p.future.done() and p.matches(reply):
+            if p.future.done():
+                continue
+            m = p.matches(reply)
+            if m:
                 p.future.set_result(reply)
                 return True
+            if m is None:
+                return True  # one of its replies, more to come
         self._late(reply, "no request waiting for it")
         return False
 
@@ -320,7 +339,9 @@ class Transactor(Generic[R]):
         """Fail the pending attempt at once (every one when ``key`` is None, else the one
         with that key): a corrupted reply naming it, or the port lost."""
         for p in self._pending:
-            if not p.future.done() and (key is None or p.key == key):
+            if not p.future.done() and (
+                key is None or p.key == key or (isinstance(p.key, frozenset) and key in p.key)
+            ):
                 p.future.set_exception(exc)
 
     # ------------------------------------------------------------- transactions
@@ -343,13 +364,13 @@ class Transactor(Generic[R]):
         engine's for this request (the least an idempotent request is retried)."""
         timeout = self.timeout_s if timeout_s is None else timeout_s
         least = self.retries if retries is None else retries
-        cap = self.max_attempts(idempotent, timeout, least)
         attempt = 0
         while True:
             try:
                 return await self._attempt(make, decode, what, priority, exclusive, timeout)
             except self.retry_on as exc:
                 attempt += 1
+                cap = self.max_attempts(idempotent, timeout, least)  # (only once one failed)
                 if isinstance(exc, DeviceTimeout):
                     # a miss: retried until the rule holds (at once if the link was silent)
                     if self.silent or attempt >= cap:
@@ -396,23 +417,27 @@ class Transactor(Generic[R]):
                     if att.hold_s > 0:
                         await asyncio.sleep(att.hold_s)
                     return None
+                # The deadline is a timer that fails the future itself (one call_at, no
+                # asyncio.timeout context: a few µs less per request at several hundred
+                # requests a second). Whichever comes first, the reply or the timer,
+                # settles the future: there is no race between them to sort out.
+                timer = loop.call_at(sent_s + timeout_s, _expire, pending.future)
                 try:
-                    async with asyncio.timeout(timeout_s):
-                        reply = await pending.future
-                except TimeoutError:
-                    fut = pending.future
-                    if fut.done() and not fut.cancelled() and fut.exception() is None:
-                        reply = fut.result()  # it came in time; the timer fired before we woke
-                    else:
-                        self._missed(pending, sent_s, loop.time())
-                        raise self._timeout_error(
-                            f"{self.device}: no answer to {what} within {timeout_s * 1000:.0f} ms"
-                        ) from None
+                    reply = await pending.future
+                except _Expired:
+                    self._missed(pending, sent_s, loop.time())
+                    raise self._timeout_error(
+                        f"{self.device}: no answer to {what} within {timeout_s * 1000:.0f} ms"
+                    ) from None
                 except asyncio.CancelledError:
-                    if pending.future.cancelled():  # (cancelled with the task awaiting it)
-                        # its reply may still come: keep it from answering the next attempt
+                    fut = pending.future
+                    # cancelled with the task awaiting it, or just after its timer fired:
+                    # its reply may still come; keep it from answering the next attempt
+                    if fut.cancelled() or (fut.done() and isinstance(fut.exception(), _Expired)):
                         self._make_stale(pending, sent_s + timeout_s)
                     raise
+                finally:
+                    timer.cancel()
             finally:
                 if pending is not None:
                     self._pending.remove(pending)

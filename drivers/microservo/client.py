@@ -18,7 +18,7 @@ skipped byte), ``microservo/state`` (:class:`MicroServoState`), ``microservo/pro
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,9 +29,11 @@ from drivers.common.transport import SerialLink
 from drivers.microservo.codec import (
     BROADCAST,
     DEFAULT_PROBE_ADDRESS,
+    MAX_SYNC_READ,
     PROTOCOL_MAJOR,
     BadCrc,
     ClearFaults,
+    Cmd,
     Frame,
     FrameReader,
     Garbage,
@@ -55,6 +57,7 @@ from drivers.microservo.codec import (
     StatusReply,
     Stop,
     SyncGoal,
+    SyncRead,
     TorqueMode,
     decode,
     probe_reading_from_wire,
@@ -159,7 +162,9 @@ _TORQUE = {
     "free": TorqueMode.FREE,
     "brake": TorqueMode.BRAKE,
 }
-_IDEMPOTENT = (Ping, ReadState, SetTorque, ClearFaults, Stop, ReadProbe)
+_IDEMPOTENT = (Ping, ReadState, SetTorque, ClearFaults, Stop, ReadProbe, SyncRead)
+SYNC_READ_MINOR = 2
+"""Boards at protocol v1.2 or later answer SYNC_READ (learnt from their PING)."""
 
 
 def _micro(value_si: float) -> int:
@@ -191,6 +196,10 @@ class MicroServoBus(TransactionClient):
         self._names = {a: n for n, a in self.joints.items()}
         self.kinds: dict[int, JointKind] = {}
         """Learnt from PING; until then a joint named ``linear_guide`` is taken as linear."""
+        self.versions: dict[int, tuple[int, int]] = {}
+        """(major, minor) per board, learnt from PING: SYNC_READ only to boards ≥ v1.2."""
+        self._sync_replies: dict[int, Frame] = {}
+        """The replies of the SYNC_READ attempt on the line (one attempt at a time)."""
         self.link = SerialLink(
             device, url, baud, self._on_data, self._on_state, publish, reconnect_interval_s
         )
@@ -335,7 +344,22 @@ class MicroServoBus(TransactionClient):
                 f"{reply.protocol_minor}, this driver v{PROTOCOL_MAJOR}"
             )
         self.kinds[addr] = reply.kind
+        self.versions[addr] = (reply.protocol_major, reply.protocol_minor)
         return reply
+
+    async def identify(self, addrs: Iterable[int]) -> None:
+        """PING every board not yet known (its kind and protocol version), once."""
+        for a in addrs:
+            if a not in self.versions:
+                await self.ping(a)
+
+    def sync_read_ok(self, addrs: Sequence[int]) -> bool:
+        """Whether one SYNC_READ can read these boards: all actuators known (PING) at v1.2+."""
+        return 1 < len(addrs) <= MAX_SYNC_READ and all(
+            self.versions.get(a, (0, 0))[1] >= SYNC_READ_MINOR
+            and self.kinds.get(a) is not JointKind.PROBE
+            for a in addrs
+        )
 
     async def set_goal(self, addr: int, goal: float, playtime_s: float) -> int:
         """One board's goal (rad or m) reached at the end of ``playtime_s``; its status."""
@@ -355,16 +379,7 @@ class MicroServoBus(TransactionClient):
     async def read_state(self, addr: int) -> MicroServoState:
         reply = await self.request(ReadState(addr))
         assert isinstance(reply, StateReply)
-        state = MicroServoState(
-            self.device,
-            addr,
-            self._names.get(addr),
-            reply.position / 1e6,
-            reply.velocity / 1e6,
-            reply.current_ma / 1000,
-            reply.status,
-            time.monotonic_ns(),
-        )
+        state = self._state(reply, time.monotonic_ns())
         self.publish(f"{self.device}/state", state)
         return state
 
@@ -397,15 +412,69 @@ class MicroServoBus(TransactionClient):
         return sample
 
     async def read_states(self, addrs: Iterable[int]) -> dict[int, MicroServoState]:
-        return {a: await self.read_state(a) for a in addrs}
+        """Several boards' states: one SYNC_READ where every board speaks v1.2 (learnt by
+        :meth:`identify`), else one READ_STATE each."""
+        addrs = list(addrs)
+        if not self.sync_read_ok(addrs):
+            return {a: await self.read_state(a) for a in addrs}
+        request = SyncRead(tuple(addrs))
+        replies = await self.txn.transact(
+            lambda: self._sync_attempt(request.addrs),
+            self._decode_sync,
+            what=f"SyncRead of servos {', '.join(map(str, addrs))}",
+            idempotent=True,
+        )
+        assert replies is not None
+        t = time.monotonic_ns()
+        out: dict[int, MicroServoState] = {}
+        for a in addrs:
+            out[a] = state = self._state(replies[a], t)
+            self.publish(f"{self.device}/state", state)
+        return out
 
     async def read_joint_states(
         self, names: Iterable[str] | None = None
     ) -> dict[str, MicroServoState]:
-        out: dict[str, MicroServoState] = {}
-        for n in names if names is not None else list(self.joints):
-            out[n] = await self.read_state(self.joint_addr(n))
+        names = list(names) if names is not None else list(self.joints)
+        states = await self.read_states([self.joint_addr(n) for n in names])
+        return {n: states[self.joint_addr(n)] for n in names}
+
+    def _sync_attempt(self, addrs: tuple[int, ...]) -> Attempt[Frame]:
+        seq = self._next_seq()
+        data = SyncRead(addrs, seq).to_frame().to_bytes()
+        got: dict[int, Frame] = {}
+        self._sync_replies = got
+        want = frozenset(addrs)
+        n = len(addrs)
+
+        def matches(f: Frame) -> bool | None:
+            if f.seq != seq or f.addr not in want or f.addr in got:
+                return False
+            got[f.addr] = f
+            return len(got) == n or None  # the last board's completes it
+
+        return Attempt(data, matches, key=want)
+
+    def _decode_sync(self, last: Frame) -> dict[int, StateReply]:
+        out: dict[int, StateReply] = {}
+        for addr, frame in self._sync_replies.items():
+            reply = self._decode(frame, Cmd.READ_STATE)
+            assert isinstance(reply, StateReply)
+            out[addr] = reply
         return out
+
+    def _state(self, reply: StateReply, t_mono_ns: int) -> MicroServoState:
+        addr = reply.addr
+        return MicroServoState(
+            self.device,
+            addr,
+            self._names.get(addr),
+            reply.position / 1e6,
+            reply.velocity / 1e6,
+            reply.current_ma / 1000,
+            reply.status,
+            t_mono_ns,
+        )
 
     async def torque(self, addrs: int | Iterable[int], mode: TorqueArg) -> None:
         value = _TORQUE[mode] if isinstance(mode, str) else TorqueMode(mode)

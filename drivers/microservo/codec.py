@@ -12,6 +12,7 @@ a reading 0…65535 ↔ 0.0…1.0, contact/valid flags and a free-running sample
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
@@ -27,8 +28,10 @@ FACTORY_ADDRESS = 0xF0
 MAX_ADDRESS = 0xEF
 REPLY = 0x80
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 1
+PROTOCOL_MINOR = 2
 MAX_SYNC_SERVOS = (MAX_PAYLOAD - 2) // 5
+MAX_SYNC_READ = 9
+"""SYNC_READ lists at most this many boards (v1.2, as many as a SYNC_GOAL carries)."""
 DEFAULT_PROBE_ADDRESS = 4
 """The inspection probe's board in the pipebot configuration (``[microservo] probe_id``)."""
 PROBE_FULL_SCALE = 0xFFFF
@@ -43,24 +46,13 @@ class MicroServoCrcError(MicroServoCodecError):
     """The frame was delimited correctly but its CRC does not match."""
 
 
-def _crc_table() -> list[int]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
-        table.append(crc & 0xFFFF)
-    return table
-
-
-_TABLE = _crc_table()
-
-
 def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE (check value 0x29B1 for b"123456789")."""
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _TABLE[((crc >> 8) ^ b) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE (check value 0x29B1 for b"123456789").
+
+    ``binascii.crc_hqx`` is this CRC (poly 0x1021, no reflection, no final XOR) in C:
+    a table loop in Python cost a measurable share of the event loop at the arm's
+    rate (two CRCs per received frame, one per sent frame)."""
+    return binascii.crc_hqx(data, crc)
 
 
 class Cmd(IntEnum):
@@ -74,6 +66,8 @@ class Cmd(IntEnum):
     SET_ADDRESS = 0x08
     READ_PROBE = 0x09
     """v1.1: the inspection probe's latest sample (probe boards only)."""
+    SYNC_READ = 0x0A
+    """v1.2: READ_STATE of several boards, one broadcast request, their replies in turn."""
     NAK = 0x7F
     """Only as a reply: the request was refused."""
 
@@ -253,6 +247,24 @@ class ReadState:
 
 
 @dataclass(frozen=True, slots=True)
+class SyncRead:
+    """v1.2, broadcast: the listed boards answer READ_STATE replies in the order listed."""
+
+    addrs: tuple[int, ...]
+    seq: int = 0
+    command = Cmd.SYNC_READ
+
+    def to_frame(self) -> Frame:
+        if not 1 <= len(self.addrs) <= MAX_SYNC_READ:
+            raise MicroServoCodecError(f"SYNC_READ lists 1–{MAX_SYNC_READ} boards")
+        if len(set(self.addrs)) != len(self.addrs):
+            raise MicroServoCodecError("SYNC_READ lists a board twice")
+        for addr in self.addrs:
+            _addr(addr)
+        return Frame(BROADCAST, self.command, self.seq, bytes(self.addrs))
+
+
+@dataclass(frozen=True, slots=True)
 class SetTorque:
     addr: int
     mode: TorqueMode
@@ -417,7 +429,16 @@ class Nak:
 
 
 Request = (
-    Ping | SetGoal | SyncGoal | ReadState | SetTorque | ClearFaults | Stop | SetAddress | ReadProbe
+    Ping
+    | SetGoal
+    | SyncGoal
+    | ReadState
+    | SetTorque
+    | ClearFaults
+    | Stop
+    | SetAddress
+    | ReadProbe
+    | SyncRead
 )
 Reply = StatusReply | PingReply | StateReply | ProbeReply | Nak
 Message = Request | Reply
@@ -487,6 +508,10 @@ def decode(frame: Frame) -> Message:
         if c == Cmd.READ_PROBE:
             need(0, True)
             return ReadProbe(a, s)
+        if c == Cmd.SYNC_READ:
+            if not 1 <= len(p) <= MAX_SYNC_READ:
+                raise BadLength(f"SYNC_READ: 1–{MAX_SYNC_READ} addresses", raw())
+            return SyncRead(tuple(p), s)
         raise UnknownCommand("NAK is not a request", raw())
     if c in _STATUS_ONLY:
         need(2, False)

@@ -30,11 +30,13 @@ chain) and is unicast only (broadcast, every board ignores it: it would give the
 one address); a gap longer than ``inter_byte_timeout_s`` (2 ms) inside a frame abandons
 it and latches RX_ERROR on every board; RX_ERROR is latched by what the spec lists (a bad
 CRC, a bad length, a timing gap), not by an unknown command or a bad value, which are
-answered with their NAK only.
+answered with their NAK only. SYNC_READ (v1.2) likewise is broadcast only; the listed
+boards answer their READ_STATE replies in the order listed, the probe its NAK.
 
 Deliberate simplification: the inter-byte gap is judged between the chunks the port
 hands to :meth:`MicroServoEmulator.feed` (a host writes a frame in one write, which a pty
-delivers whole); bytes within one chunk are taken as back to back.
+delivers whole); bytes within one chunk are taken as back to back. In a SYNC_READ an
+absent board's turn passes at once (the firmware waits its 2 ms slot first).
 """
 
 from __future__ import annotations
@@ -81,6 +83,7 @@ from drivers.microservo.codec import (
     StatusReply,
     Stop,
     SyncGoal,
+    SyncRead,
     TorqueMode,
     UnknownCommand,
     decode,
@@ -417,14 +420,30 @@ class MicroServoEmulator(ByteEmulator):
                 )
                 self._reply(Nak(frame.addr, board.status, frame.command, reason, frame.seq))
             return
-        if isinstance(msg, SyncGoal) and frame.addr != BROADCAST:
+        if isinstance(msg, SyncGoal | SyncRead) and frame.addr != BROADCAST:
             # broadcast only (spec §5): a board addressed by it refuses it, as a unicast
             # request always gets one reply; nobody moves
             board_ = target if target is not None else probe
             if board_ is not None:
                 self._reply(
-                    Nak(frame.addr, board_.status, Cmd.SYNC_GOAL, NakReason.BAD_VALUE, frame.seq)
+                    Nak(frame.addr, board_.status, msg.command, NakReason.BAD_VALUE, frame.seq)
                 )
+            return
+        if isinstance(msg, SyncRead):
+            # spec §5.2: the listed boards answer in turn, each after the one before it
+            # (an absent board's turn passes); the probe has no state: its NAK in its turn;
+            # a list naming a board twice is ignored by all (a broadcast gets no NAK)
+            if len(set(msg.addrs)) != len(msg.addrs):
+                return
+            for addr in msg.addrs:
+                s = self.servos.get(addr)
+                if s is not None:
+                    self._reply(s.state_reply(frame.seq))
+                elif self.probe is not None and self.probe.addr == addr:
+                    p = self.probe
+                    self._reply(
+                        Nak(addr, p.status, Cmd.SYNC_READ, NakReason.UNKNOWN_COMMAND, frame.seq)
+                    )
             return
         if probe is not None:
             probe_reply = self._execute_probe(probe, msg)

@@ -78,6 +78,9 @@ class ArmIo:
     """A read queues three position reads on the HerkuleX chain (their ACKs carry each
     servo's status error and detail: no STAT is needed beside them)."""
     MICRO_PER_READ = len(MICRO_JOINTS)
+    """At most three on the micro-servo chain: one SYNC_READ where the boards speak v1.2
+    (learnt at :meth:`torque_on`), else one READ_STATE per board; the deadline takes the
+    larger count, so it holds for either."""
 
     def __init__(
         self, herkulex: HerkulexBus, micro: MicroServoBus, io_timeout_s: float = 0.0
@@ -103,6 +106,8 @@ class ArmIo:
         hx = [self.herkulex.joint_id(n) for n in HERKULEX_JOINTS]
         ms = [self.micro.joint_addr(n) for n in MICRO_JOINTS]
         await self._timed(lambda: self.herkulex.torque(hx, "on"), "herkulex", len(hx))
+        # (a PING per board not yet known: its protocol version decides SYNC_READ)
+        await self._timed(lambda: self.micro.identify(ms), "microservo", len(ms))
         await self._timed(lambda: self.micro.torque(ms, "on"), "microservo", len(ms))
 
     async def first_reading(self, timeout_s: float) -> ArmReading:
