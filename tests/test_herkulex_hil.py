@@ -78,7 +78,11 @@ async def test_hil_process_serves_both_arm_buses(hil_dir: Path, tmp_path: Path) 
 
             async def arrived() -> dict[str, dict[str, float]] | None:
                 joints = (await control.request({"cmd": "state"}))["world"]["joints"]
-                done = all(abs(joints[j]["position"] - q) < 0.01 for j, q in goals.items())
+                # (the guide is checked to 1 mm below: wait for that, not for 1 cm)
+                tol = {"linear_guide": 0.001}
+                done = all(
+                    abs(joints[j]["position"] - q) < tol.get(j, 0.01) for j, q in goals.items()
+                )
                 return joints if done else None
 
             joints = await wait_until(arrived, 10.0, interval_s=0.05, message="the goals reached")
