@@ -48,6 +48,7 @@ class BusDrops(Message):
 
 
 Listener = Callable[[Envelope], None]
+_tuple_new = tuple.__new__
 
 
 @dataclass(eq=False)
@@ -112,8 +113,11 @@ class Bus:
 
     # -- publishing -------------------------------------------------------------
     def publish(self, topic: str, message: object, log_time_ns: int | None = None) -> None:
-        self._seq += 1
-        env = Envelope(topic, message, log_time_ns or self._clock_ns(), self._seq)
+        # About a thousand calls a second in a mission (every frame on the arm's chains is
+        # recorded): kept to dict and tuple operations. The envelope is built with
+        # tuple.__new__ (the NamedTuple's own __new__ is one more Python call).
+        self._seq = seq = self._seq + 1
+        env = _tuple_new(Envelope, (topic, message, log_time_ns or self._clock_ns(), seq))
         self.published[topic] += 1
         self.last[topic] = env
         for listener in self._listeners:
@@ -121,6 +125,8 @@ class Bus:
         subs = self._routes.get(topic)
         if subs is None:  # matched once per topic, not per message (fnmatch is not cheap)
             subs = self._routes[topic] = [sub for sub in self._subs if sub.matches(topic)]
+        if not subs:
+            return  # most topics: only the recorder (a listener) takes them
         for sub in subs:
             q = sub.queue
             if q.full():

@@ -135,3 +135,19 @@ def test_wrap_angle(a: float) -> None:
 def test_vec3_rejects_wrong_shapes() -> None:
     with pytest.raises(ValueError):
         fr.vec3([1.0, 2.0])
+
+
+@given(
+    st.floats(-4.0, 4.0) | st.sampled_from([0.0, -0.0, math.pi, -math.pi, math.pi / 2]),
+    st.floats(-2.0, 2.0) | st.sampled_from([0.0, -0.0, math.pi / 2, -math.pi / 2]),
+    st.floats(-4.0, 4.0) | st.sampled_from([0.0, -0.0, math.pi, -math.pi, math.pi / 2]),
+)
+def test_closed_form_ned_to_enu_attitude_equals_the_matrix_products(
+    roll: float, pitch: float, yaw: float
+) -> None:
+    """The closed form is the two frame products, to the bit (signs of zero included)."""
+    from drivers.autopilot import frames
+
+    r = frames.rotation_from_rpy(roll, pitch, yaw)
+    r_e_b = frames._matmul(frames._matmul(frames._ENU_TO_NED, r), frames._FLU_TO_FRD)
+    assert frames.rpy_frd_ned_to_flu_enu((roll, pitch, yaw)) == frames.rpy_from_rotation(r_e_b)

@@ -102,9 +102,28 @@ def rpy_flu_enu_to_frd_ned(rpy_e: VecLike) -> Vec3:
 
 
 def rpy_frd_ned_to_flu_enu(rpy_ned: VecLike) -> Vec3:
-    r_ned_frd = rotation_from_rpy(rpy_ned[0], rpy_ned[1], rpy_ned[2])
-    r_e_b = _matmul(_matmul(_ENU_TO_NED, r_ned_frd), _FLU_TO_FRD)
-    return rpy_from_rotation(r_e_b)
+    """Body FRD attitude in NED (PX4's ATTITUDE) → body FLU attitude in {E}.
+
+    ``R_E_B = ENU_TO_NED · R_NED_FRD · FLU_TO_FRD`` (both permutations with signs) in
+    closed form: element (i, j) is ``R_NED_FRD[p(i)][j]`` with p = (1, 0, 2), row 2 and
+    columns 1, 2 negated; only the five elements the ZYX angles need are formed (the two
+    3×3 products in Python were a few % of the event loop at every attitude message).
+    ``+ 0.0`` turns a −0.0 into 0.0 as those products' sums do, so ``atan2`` sees the
+    same signs and the result is the same to the bit."""
+    roll, pitch, yaw = rpy_ned[0], rpy_ned[1], rpy_ned[2]
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    r00 = sy * cp + 0.0  # R_E_B[0][0] = R[1][0]
+    r10 = cy * cp + 0.0  # R_E_B[1][0] = R[0][0]
+    r20 = sp + 0.0  # R_E_B[2][0] = -R[2][0]
+    r21 = cp * sr + 0.0  # R_E_B[2][1] = R[2][1] (row and column negated)
+    r22 = cp * cr + 0.0  # R_E_B[2][2] = R[2][2]
+    return (
+        math.atan2(r21, r22),
+        math.asin(max(-1.0, min(1.0, -r20))),
+        math.atan2(r10, r00),
+    )
 
 
 def body_rates_flu_to_frd(rates_flu: VecLike) -> Vec3:

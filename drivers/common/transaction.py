@@ -246,6 +246,7 @@ class Transactor(Generic[R]):
         self.retries_done = 0
         self.late_replies = 0
         self.answered = 0
+        self._worst_case: dict[tuple[bool, float, int, float, SilenceRule], float] = {}
 
     @classmethod
     def on_link(
@@ -299,12 +300,19 @@ class Transactor(Generic[R]):
         out, which is at most one attempt past ``span_s`` (plus the first drain).
         """
         timeout = self.timeout_s if timeout_s is None else timeout_s
+        key = (idempotent, timeout, self.retries, self.guard_s, self.rule)
+        known = self._worst_case.get(key)  # (asked for every outer deadline: memoised)
+        if known is not None:
+            return known
         attempt_s = timeout + self.guard_s
         if not idempotent:
-            return attempt_s
-        by_count = max(1 + self.retries, self.rule.misses) * attempt_s
-        by_span = self.guard_s + self.rule.span_s + attempt_s
-        return min(max(by_count, by_span), self.max_attempts(True, timeout) * attempt_s)
+            worst = attempt_s
+        else:
+            by_count = max(1 + self.retries, self.rule.misses) * attempt_s
+            by_span = self.guard_s + self.rule.span_s + attempt_s
+            worst = min(max(by_count, by_span), self.max_attempts(True, timeout) * attempt_s)
+        self._worst_case[key] = worst
+        return worst
 
     # ------------------------------------------------------------- receive side
     def _now(self) -> float:

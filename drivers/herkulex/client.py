@@ -82,6 +82,9 @@ class HerkulexReplyError(HerkulexError):
     """A reply came back corrupted (bad checksum or malformed) and was not retried."""
 
 
+_OVERLOAD = int(StatusError.OVERLOAD)
+
+
 @dataclass(frozen=True, slots=True)
 class ServoStatus:
     """Status error and detail from any ACK (topic ``herkulex/status``)."""
@@ -115,7 +118,7 @@ class ServoStatus:
 
     @property
     def overloaded(self) -> bool:
-        return bool(self.status_error & StatusError.OVERLOAD)
+        return bool(self.status_error & _OVERLOAD)  # (an int mask: no IntFlag built per read)
 
 
 Quantity = Literal["position", "speed", "pwm"]
@@ -262,8 +265,8 @@ class HerkulexBus(TransactionClient):
             self.txn.offer(item)
 
     # ----------------------------------------------------------- transactions
-    def expects_reply(self, request: Request) -> bool:
-        pid = request.to_packet().pid
+    def expects_reply(self, request: Request, packet: Packet | None = None) -> bool:
+        pid = (packet or request.to_packet()).pid
         if pid == BROADCAST_ID:
             return False
         if isinstance(request, Stat):
@@ -292,7 +295,7 @@ class HerkulexBus(TransactionClient):
 
     def _attempt(self, request: Request, packet: Packet) -> Attempt[Packet]:
         matches = None
-        if self.expects_reply(request):
+        if self.expects_reply(request, packet):
             want = (packet.pid, packet.cmd + ACK_OFFSET)
             if isinstance(request, RegisterRead):
                 head = bytes((request.addr, request.length))

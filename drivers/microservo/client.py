@@ -120,6 +120,12 @@ class ProbeSample:
     """The probe board's status flags (codec.Status)."""
 
 
+_MOVING = int(Status.MOVING)
+_IN_POSITION = int(Status.IN_POSITION)
+_TORQUE_ON = int(Status.TORQUE_ON)
+_OVERLOAD = int(Status.OVERLOAD)
+
+
 @dataclass(frozen=True, slots=True)
 class MicroServoState:
     """One board's state (topic ``microservo/state``); SI units."""
@@ -138,21 +144,22 @@ class MicroServoState:
     def flags(self) -> Status:
         return Status(self.status)
 
+    # (plain int masks: ``int & IntFlag`` builds an IntFlag, several µs each at 150 Hz)
     @property
     def moving(self) -> bool:
-        return bool(self.status & Status.MOVING)
+        return bool(self.status & _MOVING)
 
     @property
     def in_position(self) -> bool:
-        return bool(self.status & Status.IN_POSITION)
+        return bool(self.status & _IN_POSITION)
 
     @property
     def torque_on(self) -> bool:
-        return bool(self.status & Status.TORQUE_ON)
+        return bool(self.status & _TORQUE_ON)
 
     @property
     def overloaded(self) -> bool:
-        return bool(self.status & Status.OVERLOAD)
+        return bool(self.status & _OVERLOAD)
 
 
 TorqueArg = TorqueMode | Literal["on", "off", "free", "brake"]

@@ -76,6 +76,11 @@ class ProtocolVersion:
     timeout_ms: int
 
 
+_AT_ARRAY_END = int(TelemetryFlag.AT_ARRAY_END)
+_NO_LOAD = int(TelemetryFlag.NO_LOAD)
+_STEERING_FAULT = int(TelemetryFlag.STEERING_FAULT)
+
+
 @dataclass(frozen=True, slots=True)
 class RollingBaseTelemetry:
     """One telemetry frame in SI units, with the local receive time."""
@@ -107,9 +112,9 @@ class RollingBaseTelemetry:
             steering_cmd_rad=math.radians(t.steering_cmd_cdeg / 100.0),
             supply_v=t.supply_mv / 1000.0,
             state=_STATE_NAMES[t.state],
-            at_array_end=bool(t.flags & TelemetryFlag.AT_ARRAY_END),
-            airborne=bool(t.flags & TelemetryFlag.NO_LOAD),
-            steering_fault=bool(t.flags & TelemetryFlag.STEERING_FAULT),
+            at_array_end=bool(int(t.flags) & _AT_ARRAY_END),  # (int masks: no IntFlag per frame)
+            airborne=bool(int(t.flags) & _NO_LOAD),
+            steering_fault=bool(int(t.flags) & _STEERING_FAULT),
             steering_status_error=t.steering_status_error,
             steering_status_detail=t.steering_status_detail,
             last_cmd_seq=t.last_cmd_seq,
