@@ -71,12 +71,20 @@ def stop_baseline(proc: subprocess.Popen[bytes], out: Path) -> list[float]:
     return samples
 
 
-def dry_run_command(work: Path, summary_path: Path, cprofile: Path | None = None) -> list[str]:
+def dry_run_command(
+    work: Path,
+    summary_path: Path,
+    cprofile: Path | None = None,
+    slow_callbacks: Path | None = None,
+) -> list[str]:
     """``pipebotd --dry-run``; with ``cprofile``, through ``cprofile_daemon.py`` (the main
-    thread under cProfile, in thread CPU time, written to that file)."""
+    thread under cProfile, in thread CPU time, written to that file); with
+    ``slow_callbacks``, through ``slow_callbacks.py`` (every loop callback timed)."""
     runner = ["-m", "pipebotd.cli"]
     if cprofile is not None:
         runner = [str(ROOT / "tools/bench/cprofile_daemon.py"), str(cprofile), "--"]
+    elif slow_callbacks is not None:
+        runner = [str(ROOT / "tools/bench/slow_callbacks.py"), str(slow_callbacks), "--"]
     return [
         sys.executable,
         *runner,

@@ -28,7 +28,7 @@ is several times slower than a desktop core, so headroom (target / measured) is
 printed: a headroom of 1 here is not enough on the Pi.
 
     python tools/bench/dry_run.py [--keep DIR] [--timeout-s 300] [--nice N]
-        [--py-spy PROFILE.txt] [--cprofile OUT.pstats]
+        [--py-spy PROFILE.txt] [--cprofile OUT.pstats] [--slow-callbacks OUT.json]
 
 ``--nice N`` runs the daemon (and its HIL) at that niceness (negative needs root).
 ``--py-spy`` (root, py-spy installed in the venv) records the daemon with
@@ -37,6 +37,8 @@ runs, so counts are CPU time) and prints the main thread's top functions
 (``tools/bench/pyspy_top.py``); its sampling costs the daemon a little CPU.
 ``--cprofile`` runs the daemon through ``tools/bench/cprofile_daemon.py`` (the main
 thread under cProfile, timed in thread CPU time) and prints the top functions.
+``--slow-callbacks`` runs it through ``tools/bench/slow_callbacks.py`` (on asyncio's
+own loop, every callback timed in thread CPU time) and lists those over 1 ms.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ from _dry_run_common import (
 )
 from proc_cpu import CpuReport, ThreadCpuSampler
 from pyspy_top import summarise
+from slow_callbacks import summarise as slow_summary
 
 TARGET_P99_MS = 2.0
 TARGET_MAX_MS = 10.0
@@ -152,6 +155,13 @@ def main() -> int:
         default=None,
         help="run the daemon under tools/bench/cprofile_daemon.py (main thread, CPU time)",
     )
+    ap.add_argument(
+        "--slow-callbacks",
+        type=Path,
+        default=None,
+        help="run the daemon under tools/bench/slow_callbacks.py (asyncio's own loop, every "
+        "callback timed in thread CPU time) and list those over 1 ms",
+    )
     args = ap.parse_args()
     nice: int = args.nice
 
@@ -162,7 +172,9 @@ def main() -> int:
     baseline_out = work / "baseline.json"
 
     baseline = start_baseline(baseline_out)
-    cmd = dry_run_command(work, summary_path, cprofile=args.cprofile)
+    cmd = dry_run_command(
+        work, summary_path, cprofile=args.cprofile, slow_callbacks=args.slow_callbacks
+    )
     print("running:", " ".join(cmd), flush=True)
     tracks = {n: Track(n) for n in ("daemon", "hil", "other")}
     stop = threading.Event()
@@ -305,6 +317,9 @@ def main() -> int:
         st = pstats.Stats(str(args.cprofile))
         st.sort_stats("tottime").print_stats(30)
         st.sort_stats("cumtime").print_stats(40)
+    if args.slow_callbacks is not None and args.slow_callbacks.exists():
+        print(f"\n-- event-loop callbacks, thread CPU time ({args.slow_callbacks}) --")
+        slow_summary(json.loads(args.slow_callbacks.read_text()))
     tmp.cleanup()
     if rc != 0:
         print(f"\ndry-run failed (exit {rc}): the figures above are of a failed mission")
