@@ -18,6 +18,7 @@ from drivers.herkulex.client import (
     HerkulexNotConnected,
     HerkulexTimeout,
     ServoReading,
+    ServoStatus,
 )
 from drivers.herkulex.codec import (
     BROADCAST_ID,
@@ -493,3 +494,30 @@ async def test_ack_policy_always_acks_jogs_and_reboot_resets_it(
         assert not st.motor_on and st.status_error == 0
         assert await bus.write_ram(1, Ram.LED_CONTROL, b"\x01") is None  # policy 1 again
         assert bus.timeouts == 0
+
+
+async def test_status_published_on_change_and_once_a_second(
+    hil_dir: Path, paper_scenario: Scenario
+) -> None:
+    """Every ACK updates ``last_status``; ``herkulex/status`` only carries a change, or the
+    same status again after ``status_keepalive_ns``."""
+    async with chain(hil_dir, paper_scenario) as c:
+        bus = c.bus
+
+        def published() -> list[ServoStatus]:
+            return [m for t, m in c.rec.messages if t == "herkulex/status"]
+
+        for _ in range(5):
+            await bus.read_position(1)
+        assert len(published()) == 1  # five identical statuses: one message
+        first = bus.last_status[1]
+        await bus.torque([1], "on")  # MOTOR_ON in the status detail: a change
+        await bus.read_position(1)
+        assert bus.last_status[1].status_detail != first.status_detail
+        assert len(published()) >= 2 and published()[-1].motor_on
+        n = len(published())
+        bus.status_keepalive_ns = 0  # every ACK is "a second later" now
+        await bus.read_position(1)
+        await bus.read_position(1)
+        assert len(published()) == n + 2
+        assert published()[-1] == bus.last_status[1]

@@ -16,8 +16,9 @@ its profile). A disconnect fails every pending request at once; :meth:`run` keep
 the port open and reopens it when it comes back.
 
 Published: every frame in and out as :class:`RawFrame` on ``herkulex/raw``
-(skipped garbage and bad packets included, with a note), each ACK's status on
-``herkulex/status`` (:class:`ServoStatus`), each decoded reading on
+(skipped garbage and bad packets included, with a note), each servo's status on
+``herkulex/status`` (:class:`ServoStatus`: when it changes, and once a second while it
+does not; ``last_status`` holds the latest ACK's), each decoded reading on
 ``herkulex/state`` (:class:`ServoReading`), and events on ``herkulex/event``.
 """
 
@@ -179,6 +180,12 @@ class HerkulexBus(TransactionClient):
         self.default_ack_policy = AckPolicy(ack_policy)
         self.ack_policy: dict[int, AckPolicy] = {}
         self.last_status: dict[int, ServoStatus] = {}
+        self._status_published: dict[int, ServoStatus] = {}
+        self.status_keepalive_ns = 1_000_000_000
+        """``herkulex/status`` is published when a servo's status changes, and at least
+        this often while it does not (every ACK carries it: at the arm's 50 Hz a copy per
+        read was 150 identical messages a second for the recorder). ``last_status`` is
+        updated at every ACK."""
         """Each servo's status error and detail from its latest ACK (every ACK carries them:
         a position read is also a status read)."""
         self.link = ChainLink(
@@ -328,16 +335,19 @@ class HerkulexBus(TransactionClient):
         except HerkulexCodecError as exc:
             raise HerkulexReplyError(f"{self.device}: malformed reply: {exc}") from exc
         assert isinstance(msg, ReadAck | Ack)
+        t = time.monotonic_ns()
         status = ServoStatus(
-            self.device,
-            msg.pid,
-            self._names.get(msg.pid),
-            msg.status_error,
-            msg.status_detail,
-            time.monotonic_ns(),
+            self.device, msg.pid, self._names.get(msg.pid), msg.status_error, msg.status_detail, t
         )
+        before = self._status_published.get(msg.pid)
         self.last_status[msg.pid] = status
-        self.publish(f"{self.device}/status", status)
+        if (
+            before is None
+            or (before.status_error, before.status_detail) != (msg.status_error, msg.status_detail)
+            or t - before.t_mono_ns >= self.status_keepalive_ns
+        ):
+            self._status_published[msg.pid] = status
+            self.publish(f"{self.device}/status", status)
         return msg
 
     def _note_policy_write(self, pid: int, w: RegisterWrite) -> None:
