@@ -69,3 +69,15 @@ def hil_dir(tmp_path: Path) -> Iterator[Path]:
     d = tmp_path / "hil"
     d.mkdir()
     yield d
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Longest first: the tests marked ``long`` (``minutes=`` their real time, 1 if not
+    given) go to the workers before the rest, so a whole-mission test does not start last
+    and leave the other worker idle (xdist hands tests out in this order)."""
+
+    def minutes(item: pytest.Item) -> float:
+        mark = item.get_closest_marker("long")
+        return 0.0 if mark is None else float(mark.kwargs.get("minutes", 1.0))
+
+    items.sort(key=lambda item: -minutes(item))

@@ -32,7 +32,7 @@ from tests.waiting import wait_until
 SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
 ARRAY_TOP_Z = 1.2
 REST_ABOVE_TOP = 0.174 + 0.024
-pytestmark = [pytest.mark.timeout(240), pytest.mark.hil]
+pytestmark = [pytest.mark.timeout(240), pytest.mark.hil, pytest.mark.long]
 
 
 def _phase_log(run_messages: list[dict[str, object]]) -> list[tuple[str, str]]:

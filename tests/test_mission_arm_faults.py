@@ -37,7 +37,7 @@ from tests.mission_rig import (
 )
 
 SCENARIO = ROOT / "config" / "scenarios" / "compact-one-array.toml"
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.hil, pytest.mark.long]
 FAULTS_THAT_RETRACT = ("servo_fault", "phase_failed")
 
 

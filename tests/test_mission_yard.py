@@ -19,7 +19,7 @@ from tests.mission_rig import compact_config, hil_process, run_mission
 
 YARD = ROOT / "config" / "scenarios" / "yard-four-racks.toml"
 
-pytestmark = [pytest.mark.timeout(660), pytest.mark.hil]
+pytestmark = [pytest.mark.timeout(660), pytest.mark.hil, pytest.mark.long(minutes=4.5)]
 
 
 async def test_the_yard_rolls_over_the_bend_climbs_the_slope_and_inspects_every_point(
@@ -37,12 +37,12 @@ async def test_the_yard_rolls_over_the_bend_climbs_the_slope_and_inspects_every_
     phases = run.messages("mission/phase")
     done = [p for p in phases if p["state"] == "done"]
     assert len(done) == len(run.messages("mission/plan")[0]["segments"]) == 25
-    inspected = [p["inspection_point"] for p in done if p["kind"] == "inspect"]
+    inspected = [p.get("inspection_point") for p in done if p["kind"] == "inspect"]
     assert inspected == ["IP-A", "IP-B", "IP-C", "IP-D1", "IP-D2"]
 
     # From IP-A to IP-B the robot rolls: no take-off in between, and the base went from
     # rack-A over its joined end onto rack-B.
-    kinds = [(p["kind"], p["inspection_point"]) for p in done]
+    kinds = [(p["kind"], p.get("inspection_point")) for p in done]
     a, b = kinds.index(("inspect", "IP-A")), kinds.index(("inspect", "IP-B"))
     assert [k for k, _ in kinds[a + 1 : b]] == ["roll", "roll"]
     site = load_scenario(YARD)
