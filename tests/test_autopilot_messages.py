@@ -87,6 +87,29 @@ async def test_takeoff_below_the_minimum_climbs_to_the_minimum(
 
 
 @pytest.mark.hil
+async def test_takeoff_without_an_altitude_climbs_mis_takeoff_alt_above_an_array_top(
+    paper_scenario: Scenario, udp_port: int
+) -> None:
+    """MAVSDK's takeoff() sends no altitude: PX4 climbs MIS_TAKEOFF_ALT above where the
+    landed vehicle stands, on an array 1.5 m up as on the ground (not above home)."""
+    params = {"MIS_TAKEOFF_ALT": 1.0}
+    async with emulated_px4(paper_scenario, udp_port, params) as (px4, world, gcs):
+        arr = world.arrays[0]
+        v = world.vehicle
+        v.position_e = arr.to_e([1.0, 0.0, 0.174])
+        v.contact, v.array_index = "array", 0
+        world.step(0.01)
+        start_z = float(v.position_e[2])
+        assert start_z > 1.5
+        await gcs.command(400, 1.0)
+        nan = math.nan
+        assert (await gcs.command(22, 0, 0, 0, nan, nan, nan, nan)).result == 0
+        await wait_until(lambda: px4.sub_mode == AutoMode.LOITER, 10.0)
+        # it holds there: MIS_TAKEOFF_ALT above the array top it stood on
+        await wait_until(lambda: abs(v.position_e[2] - (start_z + 1.0)) < 0.05, 5.0)
+
+
+@pytest.mark.hil
 async def test_non_finite_command_parameters_are_denied_not_dropped(
     paper_scenario: Scenario, udp_port: int
 ) -> None:

@@ -807,7 +807,9 @@ class AutopilotLink:
         await self._wait_for("disarmed", lambda: not self.armed, self.command_timeout_s)
 
     async def takeoff(self, altitude_m: float, timeout_s: float | None = None) -> None:
-        """Climb to ``altitude_m`` above home; returns in HOLD once the climb is over."""
+        """Climb ``altitude_m`` (MAVSDK's set_takeoff_altitude, PX4's MIS_TAKEOFF_ALT): above
+        where the vehicle stands when it is landed, above home otherwise, as PX4's navigator
+        reads it; returns in HOLD once the climb is over."""
         self._require_link("takeoff")
         await self._call(
             "set_takeoff_altitude",

@@ -25,10 +25,11 @@ with "Using minimum takeoff altitude"; a command whose parameter is ±inf or NaN
 number is needed is DENIED (never dropped); typed parameters (:mod:`.params`) and the
 mission protocol (:mod:`.mission`).
 
-Not emulated (deliberately, for now): FLIGHT_INFORMATION; DO_REPOSITION, DO_CHANGE_SPEED
-and GET_MESSAGE_INTERVAL answer UNSUPPORTED; AUTO.MISSION is not flown; a take-off without
-an altitude goes to MIS_TAKEOFF_ALT above *home* (PX4: above the vehicle), see
-``Px4Emulator._cmd_takeoff``.
+Deliberate simplifications, each because the daemon does not use the feature (it flies
+take-off, offboard position setpoints and land, and uploads only a geofence), so emulating
+it would test nothing of ours: no FLIGHT_INFORMATION stream; DO_REPOSITION, DO_CHANGE_SPEED
+and GET_MESSAGE_INTERVAL answer UNSUPPORTED, as an unknown command does in PX4; an uploaded
+mission is stored and served back but AUTO.MISSION is not flown.
 
 Modules: :mod:`.model` (modes, body, guidance, fault switches), :mod:`.params` (the
 parameter table and protocol), :mod:`.telemetry` (the streams), :mod:`.link` (UDP),

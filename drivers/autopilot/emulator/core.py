@@ -260,12 +260,12 @@ class Px4Emulator(FlightModel):
                 )
             self._takeoff_target_d = min(target_d, minimum_d)
         else:
-            # No altitude given (MAVSDK's takeoff): MIS_TAKEOFF_ALT above home, and from an
-            # array top at least 0.5 m up. PX4 climbs MIS_TAKEOFF_ALT above the current
-            # position here; the daemon sets MIS_TAKEOFF_ALT relative to home, so the
-            # emulator keeps its reading until the daemon's take-off is changed to match.
+            # No altitude given (MAVSDK's takeoff), as PX4's navigator (takeoff.cpp): landed,
+            # MIS_TAKEOFF_ALT above where the vehicle stands (an array top too); in the
+            # air, MIS_TAKEOFF_ALT above home.
             altitude = self.params["MIS_TAKEOFF_ALT"]
-            self._takeoff_target_d = min(-altitude, k.position_ned[2] - 0.5)
+            base_d = k.position_ned[2] if k.on_support else 0.0
+            self._takeoff_target_d = base_d - altitude
         self._hold_ned = (k.position_ned[0], k.position_ned[1], self._takeoff_target_d)
         self._hold_yaw = k.rpy_rad[2]
         self._set_mode(MainMode.AUTO, AutoMode.TAKEOFF)

@@ -33,6 +33,8 @@ FLY_REJOIN_M = 0.25
 """A fly phase starting further than this from its segment's start flies to it first."""
 ARRIVAL_TOLERANCE_M = 0.08
 """A fly phase ends this close to its last waypoint (and slower than 0.2 m/s)."""
+MIN_TAKEOFF_CLIMB_M = 0.3
+"""The least a take-off climbs, as the planner's take-off points (at least 0.3 m up)."""
 
 
 class FlightExecutor:
@@ -73,7 +75,8 @@ class FlightExecutor:
         target_z = wps[-1][2] if wps and not phase.return_home else est.position_e[2] + 0.75
         if phase.return_home and wps:
             target_z = max(target_z, wps[-1][2])
-        altitude = max(target_z - self.home_e[2], 0.5)
+        # PX4 climbs MIS_TAKEOFF_ALT above where it stands when landed (an array top, too).
+        altitude = max(target_z - est.position_e[2], MIN_TAKEOFF_CLIMB_M)
         await self.dev.autopilot.takeoff(altitude, timeout_s=phase.timeout_s)
 
     async def fly(self, phase: tm.Phase) -> None:
