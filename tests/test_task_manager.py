@@ -653,7 +653,8 @@ def test_arm_fault_continue_skips_the_inspection_and_completes() -> None:
     # The fault came during phase 4 (started once, never again); 5 to 12 ran once each.
     assert t.started() == list(range(13))
     (fin,) = finishes(t.actions)
-    assert fin.outcome is Outcome.SUCCESS and "skipped in phases [4]" in fin.reason
+    # phase index 4 is the console's "phase 5"
+    assert fin.outcome is Outcome.SUCCESS and "skipped in phases [5]" in fin.reason
 
 
 def test_arm_fault_abort_returns_home_and_lands() -> None:

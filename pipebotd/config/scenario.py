@@ -284,6 +284,10 @@ class Scenario(_Model):
                 ends[int(jt.at_end_j)] = True
         return ends[0], ends[1]
 
+    def joined_ends_by_name(self) -> dict[str, tuple[bool, bool]]:
+        """``joined_ends`` of every array, by name."""
+        return {a.name: self.joined_ends(i) for i, a in enumerate(self.arrays)}
+
     def array(self, name: str) -> PipeArray:
         for a in self.arrays:
             if a.name == name:

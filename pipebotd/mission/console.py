@@ -71,4 +71,6 @@ def print_mission_summary(s: dict[str, object]) -> None:
     faults = s.get("faults")
     if isinstance(faults, list):
         for f in faults:
-            print(f"  fault {f['kind']} in phase {f['phase']}: {f['detail']} → {f['safe_state']}")
+            ph = f.get("phase")
+            where = f"in phase {ph + 1}" if isinstance(ph, int) else "before any phase"
+            print(f"  fault {f['kind']} {where}: {f['detail']} → {f['safe_state']}")

@@ -278,7 +278,9 @@ class Journal:
         """The run's summary; a failure's reason names the first fault not the operator's."""
         first = next((f for f in self.faults if not f.kind.startswith("operator")), None)
         if not success and first is not None:
-            reason += f" (after {first.kind} in phase {first.phase}: {first.detail})"
+            # phases numbered as the console shows them (1-based; Fault.phase is the index)
+            where = f"in phase {first.phase + 1}" if first.phase is not None else "before any phase"
+            reason += f" (after {first.kind} {where}: {first.detail})"
         return RunSummary(
             success=success,
             reason=reason,

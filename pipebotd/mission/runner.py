@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import math
 import time
 from collections.abc import Callable, Coroutine, Sequence
@@ -138,9 +139,7 @@ class MissionRunner:
         self.roller = RollExecutor(
             config, devices, bus, self.arrays, self._estimate, self._say, self.journal.odometry
         )
-        self.roller.joined_ends = {
-            a.name: scenario.joined_ends(i) for i, a in enumerate(scenario.arrays)
-        }
+        self.roller.joined_ends = scenario.joined_ends_by_name()
         self.inspector = InspectExecutor(
             config,
             self.arm,
@@ -545,15 +544,17 @@ class MissionRunner:
         t0 = self._mission_t0 if self._mission_t0 is not None else self._t0
         return time.monotonic() - t0
 
-    def _say(self, text: str) -> None:
-        log.info(text)
+    def _say(self, text: str, level: int = logging.INFO) -> None:
+        log.log(level, text)
         if self.opt.console is not None:
             self.opt.console(stamped(text, self._elapsed(), self._mission_t0 is not None))
 
     def _note_transition(self, before: tm.MissionState, event: tm.Event) -> None:
-        for entry in self.journal.transition(before, self.state, event, self._elapsed()):
+        entries = self.journal.transition(before, self.state, event, self._elapsed())
+        level = logging.WARNING if any(isinstance(e, Fault) for e in entries) else logging.INFO
+        for entry in entries:
             if isinstance(entry, str):
-                self._say(entry)
+                self._say(entry, level)
             elif isinstance(entry, Fault):
                 self.bus.publish("mission/fault", entry)
             else:

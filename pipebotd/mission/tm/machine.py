@@ -148,7 +148,9 @@ def _finish_program(state: MissionState, pre: tuple[Action, ...]) -> Result:
     if state.mode is Mode.RUNNING:
         reason = "mission complete"
         if state.skipped_inspections:
-            reason += f" (inspections skipped in phases {list(state.skipped_inspections)})"
+            # numbered as the console shows phases (1-based)
+            skipped = [i + 1 for i in state.skipped_inspections]
+            reason += f" (inspections skipped in phases {skipped})"
         state = replace(state, mode=Mode.COMPLETED, reason=reason)
         return state, (*pre, CancelTimer(), Finish(Outcome.SUCCESS, reason))
     state = replace(state, mode=Mode.ABORTED)
