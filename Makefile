@@ -15,12 +15,16 @@ $(STAMP): pyproject.toml
 dry-run: $(STAMP)
 	$(BIN)/pipebotd --dry-run
 
+# Three workers on two cores: the whole-mission tests wait on real time (each uses about a
+# third of a core), so a third worker overlaps them; they are scheduled first (tests/conftest.py).
+WORKERS ?= 3
+
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n $(WORKERS) -q
 
 # The pure tier: no emulator on a pty or UDP, no daemon (tests marked hil are left out).
 test-fast: $(STAMP)
@@ -28,7 +32,7 @@ test-fast: $(STAMP)
 
 # The whole suite while two CPU-bound processes compete for the cores.
 test-under-load: $(STAMP)
-	tools/under_load.sh -n 2 $(BIN)/python -m pytest -n 2 -q
+	tools/under_load.sh -n 2 $(BIN)/python -m pytest -n $(WORKERS) -q
 
 # N paper dry-runs in a row (make dry-run-under-load N=5) under the same load.
 N ?= 5
