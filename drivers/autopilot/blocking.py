@@ -22,12 +22,25 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import queue
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+
+def plugin_sync(plugin: Any) -> Any:
+    """The blocking plugin behind a mavsdk 4.x asyncio wrapper (``XAsync._plugin``): its
+    calls are the ones the wrapper would put on the default executor."""
+    return plugin._plugin
+
+
+def plugin_call(plugin: Any, name: str, *args: Any) -> Callable[[], Any]:
+    """``plugin``'s blocking ``name(*args)``, bound now (the link may close before it runs)."""
+    return functools.partial(getattr(plugin_sync(plugin), name), *args)
+
 
 _Job = tuple[Callable[[], Any], asyncio.AbstractEventLoop, "asyncio.Future[Any]"]
 
