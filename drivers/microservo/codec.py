@@ -8,6 +8,9 @@ reply, bits 0–6 the command; ``seq`` is the host's request number, echoed; ``l
 playtimes ms, currents mA. Every reply payload starts with the 16-bit status.
 v1.1 adds the inspection probe board (joint kind PROBE) and its READ_PROBE command:
 a reading 0…65535 ↔ 0.0…1.0, contact/valid flags and a free-running sample counter.
+
+The numbers (limits, addresses, command codes, status bits, joint kinds, NAK reasons) are in
+:mod:`drivers.microservo.tables` and re-exported here.
 """
 
 from __future__ import annotations
@@ -15,27 +18,36 @@ from __future__ import annotations
 import binascii
 import struct
 from dataclasses import dataclass
-from enum import IntEnum, IntFlag
 
 from drivers.common.errors import CodecError
 
-SOF = b"\xa5\x5a"
-OVERHEAD = 8
-MAX_PAYLOAD = 48
-MAX_FRAME = OVERHEAD + MAX_PAYLOAD
-BROADCAST = 0xFF
-FACTORY_ADDRESS = 0xF0
-MAX_ADDRESS = 0xEF
-REPLY = 0x80
-PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 2
-MAX_SYNC_SERVOS = (MAX_PAYLOAD - 2) // 5
-MAX_SYNC_READ = 9
-"""SYNC_READ lists at most this many boards (v1.2, as many as a SYNC_GOAL carries)."""
-DEFAULT_PROBE_ADDRESS = 4
-"""The inspection probe's board in the pipebot configuration (``[microservo] probe_id``)."""
-PROBE_FULL_SCALE = 0xFFFF
-"""READ_PROBE's reading on the wire: 0 … 65535 ↔ 0.0 … 1.0."""
+# The protocol's numbers, re-exported (``X as X``): the codec's users import them from here.
+# isort: off
+from drivers.microservo.tables import (
+    BROADCAST as BROADCAST,
+    DEFAULT_PROBE_ADDRESS as DEFAULT_PROBE_ADDRESS,
+    FACTORY_ADDRESS as FACTORY_ADDRESS,
+    LATCHED as LATCHED,
+    MAX_ADDRESS as MAX_ADDRESS,
+    MAX_FRAME as MAX_FRAME,
+    MAX_PAYLOAD as MAX_PAYLOAD,
+    MAX_SYNC_READ as MAX_SYNC_READ,
+    MAX_SYNC_SERVOS as MAX_SYNC_SERVOS,
+    OVERHEAD as OVERHEAD,
+    PROBE_FULL_SCALE as PROBE_FULL_SCALE,
+    PROTOCOL_MAJOR as PROTOCOL_MAJOR,
+    PROTOCOL_MINOR as PROTOCOL_MINOR,
+    REPLY as REPLY,
+    SOF as SOF,
+    TORQUE_FAULTS as TORQUE_FAULTS,
+    Cmd as Cmd,
+    JointKind as JointKind,
+    NakReason as NakReason,
+    ProbeFlags as ProbeFlags,
+    Status as Status,
+    TorqueMode as TorqueMode,
+)
+# isort: on
 
 
 class MicroServoCodecError(CodecError):
@@ -53,85 +65,6 @@ def crc16(data: bytes, crc: int = 0xFFFF) -> int:
     a table loop in Python cost a measurable share of the event loop at the arm's
     rate (two CRCs per received frame, one per sent frame)."""
     return binascii.crc_hqx(data, crc)
-
-
-class Cmd(IntEnum):
-    PING = 0x01
-    SET_GOAL = 0x02
-    SYNC_GOAL = 0x03
-    READ_STATE = 0x04
-    TORQUE = 0x05
-    CLEAR_FAULTS = 0x06
-    STOP = 0x07
-    SET_ADDRESS = 0x08
-    READ_PROBE = 0x09
-    """v1.1: the inspection probe's latest sample (probe boards only)."""
-    SYNC_READ = 0x0A
-    """v1.2: READ_STATE of several boards, one broadcast request, their replies in turn."""
-    NAK = 0x7F
-    """Only as a reply: the request was refused."""
-
-
-class Status(IntFlag):
-    NONE = 0
-    MOVING = 0x0001
-    IN_POSITION = 0x0002
-    TORQUE_ON = 0x0004
-    BRAKE = 0x0008
-    OVERLOAD = 0x0010
-    LIMIT = 0x0020
-    RX_ERROR = 0x0040
-    SENSOR_FAULT = 0x0080
-    UNDERVOLTAGE = 0x0100
-    OVERTEMP = 0x0200
-    RESET = 0x0400
-
-
-LATCHED = (
-    Status.OVERLOAD
-    | Status.LIMIT
-    | Status.RX_ERROR
-    | Status.SENSOR_FAULT
-    | Status.UNDERVOLTAGE
-    | Status.OVERTEMP
-    | Status.RESET
-)
-"""Flags that stay set until CLEAR_FAULTS."""
-TORQUE_FAULTS = Status.OVERLOAD | Status.SENSOR_FAULT | Status.OVERTEMP
-"""Latched faults that release the torque and refuse TORQUE on until cleared."""
-
-
-class TorqueMode(IntEnum):
-    FREE = 0
-    ON = 1
-    BRAKE = 2
-
-
-class JointKind(IntEnum):
-    ROTARY = 0
-    """Positions in µrad."""
-    LINEAR = 1
-    """Positions in µm."""
-    PROBE = 2
-    """v1.1: the inspection probe board, no actuator; its PING range is 0 … 0."""
-
-
-class ProbeFlags(IntFlag):
-    """READ_PROBE's flags byte."""
-
-    NONE = 0
-    CONTACT = 0x01
-    """The probe head touches a surface."""
-    VALID = 0x02
-    """The reading is a real sample (clear while the head is unplugged or faulty)."""
-
-
-class NakReason(IntEnum):
-    BAD_LENGTH = 1
-    UNKNOWN_COMMAND = 2
-    TORQUE_OFF = 3
-    FAULT_LATCHED = 4
-    BAD_VALUE = 5
 
 
 @dataclass(frozen=True, slots=True)
