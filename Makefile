@@ -16,15 +16,18 @@ dry-run: $(STAMP)
 	$(BIN)/pipebotd --dry-run
 
 # Three workers on two cores: the whole-mission tests wait on real time (each uses about a
-# third of a core), so a third worker overlaps them; they are scheduled first (tests/conftest.py).
+# third of a core), so a third worker overlaps them. They are collected first, longest first
+# (tests/conftest.py), and handed out one test at a time (--maxschedchunk 1): xdist's default
+# first hands each worker a run of consecutive tests, which gave one worker all of them.
 WORKERS ?= 3
+PYTEST_XDIST = -n $(WORKERS) --maxschedchunk 1
 
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -n $(WORKERS) -q
+	$(BIN)/python -m pytest $(PYTEST_XDIST) -q
 
 # The pure tier: no emulator on a pty or UDP, no daemon (tests marked hil are left out).
 test-fast: $(STAMP)
@@ -32,7 +35,7 @@ test-fast: $(STAMP)
 
 # The whole suite while two CPU-bound processes compete for the cores.
 test-under-load: $(STAMP)
-	tools/under_load.sh -n 2 $(BIN)/python -m pytest -n $(WORKERS) -q
+	tools/under_load.sh -n 2 $(BIN)/python -m pytest $(PYTEST_XDIST) -q
 
 # N paper dry-runs in a row (make dry-run-under-load N=5) under the same load.
 N ?= 5

@@ -74,7 +74,8 @@ def hil_dir(tmp_path: Path) -> Iterator[Path]:
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Longest first: the tests marked ``long`` (``minutes=`` their real time, 1 if not
     given) go to the workers before the rest, so a whole-mission test does not start last
-    and leave the other worker idle (xdist hands tests out in this order)."""
+    and leave the other workers idle (xdist hands tests out in this order; ``make test``
+    hands them out one at a time, ``--maxschedchunk 1``)."""
 
     def minutes(item: pytest.Item) -> float:
         mark = item.get_closest_marker("long")
