@@ -511,7 +511,10 @@ async def test_probe_faults(hil_dir: Path, paper_scenario: Scenario) -> None:
         assert seen + 3 <= emu.requests_seen <= seen + bus.txn.max_attempts(True)
         assert bus.silent
         emu.faults.update({"drop_reply_prob": 0.0})
-        # A corrupted reply is retried.
+        await bus.read_probe()  # answered: the link is no longer silent
+        assert not bus.silent
+        # A corrupted reply is retried (on a live link: a silent one gets a single probe
+        # attempt, and a corruption that breaks the framing reads as a miss).
         emu.faults.update({"corrupt_next": 1})
         retries = bus.retries_done
         await bus.read_probe()
@@ -567,7 +570,10 @@ async def test_sync_read_missing_or_corrupt_reply_is_retried(
         with pytest.raises(MicroServoTimeout):
             await c.bus.read_states(addrs)
         assert c.bus.silent
-        c.emulator.faults.update({"drop_reply_prob": 0.0, "corrupt_next": 1})
+        c.emulator.faults.update({"drop_reply_prob": 0.0})
+        await c.bus.read_states(addrs)  # answered: the link is no longer silent
+        assert not c.bus.silent
+        c.emulator.faults.update({"corrupt_next": 1})
         # a corrupted reply fails the attempt at once (any listed board's) and is retried
         assert (await c.bus.read_states(addrs)).keys() == set(addrs)
         assert not c.bus.silent and c.bus.retries_done >= 1
